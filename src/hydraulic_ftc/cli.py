@@ -1,0 +1,162 @@
+"""Command-line program ``hftc``: parse, load, call the library, print, exit code."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from hydraulic_ftc.errors import HftcError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="hydraulic_ftc: simulate and control the AAU hydraulic test bench.",
+)
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    err_console.print(f"[bold red]error:[/] {msg}")
+    raise typer.Exit(code)
+
+
+@app.command()
+def simulate(
+    trajectory: Annotated[
+        str, typer.Option(help="optimisation | pulse | sine | mixed | constant, or a CSV file")
+    ] = "optimisation",
+    duration: Annotated[float | None, typer.Option(help="length [s] (trajectory default)")] = None,
+    controller: Annotated[str, typer.Option(help="baseline | open_loop")] = "baseline",
+    bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
+    valves: Annotated[
+        Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1]")
+    ] = None,
+    supply: Annotated[
+        Path | None, typer.Option(help="CSV with t [s], ps_bar: supply pressure over time")
+    ] = None,
+    noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
+    seed: Annotated[int, typer.Option(help="noise seed")] = 0,
+    out: Annotated[Path, typer.Option(help="output folder")] = Path("results/run"),
+    plot: Annotated[bool, typer.Option(help="write figure.png")] = True,
+) -> None:
+    """Simulate the bench; write timeseries.parquet, summary.json and figure.png to OUT."""
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from hydraulic_ftc import trajectories as tr
+    from hydraulic_ftc.config import load_bench
+    from hydraulic_ftc.sim.simulate import prepare, run_prepared
+
+    try:
+        b = load_bench(bench)
+        dt = 1.0 / b.sensors.sample_rate_hz
+        traj: str | tr.Trajectory = trajectory
+        if trajectory.lower().endswith(".csv"):
+            if duration is not None:
+                _fail("--duration cannot be combined with a CSV trajectory")
+            traj = tr.from_csv(trajectory, dt=dt)
+        inputs = None
+        if supply is not None:
+            inputs = {"ps": _read_supply_csv(supply)}
+        with Progress(
+            SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+            console=err_console, transient=True,
+        ) as progress:
+            task = progress.add_task("preparing (first run compiles the kernel)", total=None)
+            prep = prepare(b, traj, duration, controller, noise, seed, inputs,
+                           valve_profile=valves)
+            progress.update(task, description=f"simulating {prep.traj.duration:.1f} s")
+            t0 = time.perf_counter()
+            res = run_prepared(prep)
+            wall = time.perf_counter() - t0
+            progress.update(task, description="writing results")
+            res.meta["wall_time_s"] = wall
+            files = res.save(out, plot=plot)
+    except HftcError as e:
+        _fail(str(e))
+        return
+    s = res.summary()
+    table = Table(title=f"{res.meta['trajectory']} / {res.meta['controller']} "
+                        f"({res.meta['duration_s']:.1f} s, {wall:.2f} s wall)")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("RMS position error [mm]", f"{s['rms_position_error_mm']:.3f}")
+    table.add_row("max position error [mm]", f"{s['max_position_error_mm']:.3f}")
+    table.add_row("RMS error of measured position [mm]",
+                  f"{s['rms_measured_position_error_mm']:.3f}")
+    for c in ("p1", "p2", "p3", "p4"):
+        table.add_row(f"{c} min / max [bar]", f"{s[f'min_{c}_bar']:.1f} / {s[f'max_{c}_bar']:.1f}")
+    table.add_row("max |test valve command|", f"{s['max_abs_valve_command_test']:.3f}")
+    console.print(table)
+    for name, path in sorted(files.items()):
+        console.print(f"  wrote {path}")
+
+
+def _read_supply_csv(path: Path):
+    import csv
+    import math
+
+    import numpy as np
+
+    from hydraulic_ftc.errors import ConfigError
+
+    if not path.is_file():
+        raise ConfigError(f"{path}: supply file not found")
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or "t" not in rows[0] or "ps_bar" not in rows[0]:
+        raise ConfigError(f"{path}: needs columns 't' and 'ps_bar'")
+    t, ps = [], []
+    for i, r in enumerate(rows, start=2):
+        try:
+            tv, pv = float(r["t"]), float(r["ps_bar"])
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path}: row {i}: 't' and 'ps_bar' must be numbers") from None
+        if not (math.isfinite(tv) and math.isfinite(pv)):
+            raise ConfigError(f"{path}: row {i}: NaN or infinity in 't' or 'ps_bar'")
+        t.append(tv)
+        ps.append(pv * 1e5)
+    return (np.array(t), np.array(ps))
+
+
+@app.command("show-bench")
+def show_bench(
+    bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
+) -> None:
+    """Validate a bench file and print its derived SI quantities."""
+    from hydraulic_ftc.config import load_bench, natural_frequency
+    from hydraulic_ftc.config.derived import areas, bench_travel, chamber_volumes_at_zero
+
+    try:
+        b = load_bench(bench)
+    except HftcError as e:
+        _fail(str(e))
+        return
+    a1, a2 = areas(b.test_cylinder)
+    a3, a4 = areas(b.load_cylinder)
+    v = chamber_volumes_at_zero(b)
+    lo, hi = bench_travel(b)
+    info = {
+        "areas_cm2": [round(1e4 * a, 3) for a in (a1, a2, a3, a4)],
+        "volumes_at_mid_stroke_l": [round(1e3 * x, 4) for x in v],
+        "travel_mm": [1e3 * lo, 1e3 * hi],
+        "natural_frequency_test_rad_s_at_25mm": round(natural_frequency(b, 0.025), 1),
+        "natural_frequency_coupled_rad_s_at_25mm": round(
+            natural_frequency(b, 0.025, include_load=True), 1
+        ),
+        "max_force_test_kN_extend_retract": [round(1e-3 * a * b.supply.supply_pressure_bar * 1e5, 2)
+                                             for a in (a1, a2)],
+        "max_force_load_kN": [round(1e-3 * a * b.supply.supply_pressure_bar * 1e5, 2)
+                              for a in (a3, a4)],
+    }
+    console.print_json(json.dumps(info))
+
+
+def main() -> None:  # pragma: no cover
+    app()

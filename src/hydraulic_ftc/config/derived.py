@@ -1,0 +1,180 @@
+"""Quantities derived from the bench configuration, in SI.
+
+This is the single place where engineering units (bar, L/min, mm) become SI. Areas,
+volumes and gains are computed here from the typed bench, never stored as defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hydraulic_ftc.config.bench import Bench, Cylinder, Valve
+from hydraulic_ftc.physics import indices as ix
+
+BAR = 1e5  # Pa
+L_MIN = 1e-3 / 60.0  # m3/s
+MM = 1e-3  # m
+LITRE = 1e-3  # m3
+
+
+def areas(cyl: Cylinder) -> tuple[float, float]:
+    """Piston-side and rod-side (annulus) areas [m2]."""
+    a_p = math.pi / 4 * (cyl.piston_diameter_mm * MM) ** 2
+    a_r = a_p - math.pi / 4 * (cyl.rod_diameter_mm * MM) ** 2
+    return a_p, a_r
+
+
+def flow_gain(v: Valve) -> float:
+    """k_q = Q_N / sqrt(p_N) [m3/s/sqrt(Pa)], (5.18)."""
+    return v.rated_flow_l_min * L_MIN / math.sqrt(v.rated_pressure_drop_bar * BAR)
+
+
+def valve_leak_coefficient(v: Valve) -> float:
+    """Laminar leakage per metering land [m3/s/Pa] (C.2.1: 'linear in pressure').
+
+    At null each chamber port is fed by one land from supply and drained by one to tank:
+    Q_in = K (p_s - p) - K (p - p_t). With both ports at mid pressure the supply-to-tank
+    flow is K (p_s - p_t), so the rating (Q at p_ref) gives K = Q / p_ref.
+    """
+    return v.leakage_l_min * L_MIN / (v.leakage_ref_bar * BAR)
+
+
+def bench_travel(bench: Bench) -> tuple[float, float]:
+    """Usable rod travel [m]: both cylinders centred, the shorter stroke limits."""
+    half = 0.5 * min(bench.test_cylinder.stroke_mm, bench.load_cylinder.stroke_mm) * MM
+    return -half, half
+
+
+def chamber_volumes_at_zero(bench: Bench) -> tuple[float, float, float, float]:
+    """V_0,i of (5.6)-(5.7): half stroke plus dead volume, for chambers 1-4 [m3]."""
+    t, lc = bench.test_cylinder, bench.load_cylinder
+    a1, a2 = areas(t)
+    a3, a4 = areas(lc)
+    return (
+        a1 * 0.5 * t.stroke_mm * MM + t.dead_volume_piston_l * LITRE,
+        a2 * 0.5 * t.stroke_mm * MM + t.dead_volume_rod_l * LITRE,
+        a3 * 0.5 * lc.stroke_mm * MM + lc.dead_volume_piston_l * LITRE,
+        a4 * 0.5 * lc.stroke_mm * MM + lc.dead_volume_rod_l * LITRE,
+    )
+
+
+def plant_params(bench: Bench) -> np.ndarray:
+    """The SI parameter vector ``p`` used by :func:`hydraulic_ftc.physics.rig.derivative`."""
+    p = np.zeros(ix.N_PARAM)
+    a1, a2 = areas(bench.test_cylinder)
+    a3, a4 = areas(bench.load_cylinder)
+    p[ix.A1], p[ix.A2], p[ix.A3], p[ix.A4] = a1, a2, a3, a4
+    p[ix.V01], p[ix.V02], p[ix.V03], p[ix.V04] = chamber_volumes_at_zero(bench)
+    p[ix.KQ_T] = flow_gain(bench.test_valve)
+    p[ix.KQ_L] = flow_gain(bench.load_valve)
+    p[ix.WN_T] = bench.test_valve.natural_frequency_rad_s
+    p[ix.ZETA_T] = bench.test_valve.damping
+    p[ix.WN_L] = bench.load_valve.natural_frequency_rad_s
+    p[ix.ZETA_L] = bench.load_valve.damping
+    p[ix.KLEAK_T] = valve_leak_coefficient(bench.test_valve)
+    p[ix.KLEAK_L] = valve_leak_coefficient(bench.load_valve)
+    f = bench.fluid
+    p[ix.BETA_F] = f.bulk_modulus_bar * BAR
+    p[ix.CAD] = f.adiabatic_constant
+    p[ix.P_ATM] = f.atmospheric_pressure_bar * BAR
+    p[ix.EPS_FLOOR] = f.cavitation_air_floor
+    p[ix.DP_TR] = f.laminar_transition_bar * BAR
+    p[ix.CD_ORIF] = f.discharge_coefficient * math.sqrt(2.0 / f.density_kg_m3)
+    m = bench.mechanics
+    p[ix.MASS] = m.moving_mass_kg
+    p[ix.B_VISC] = m.viscous_friction_ns_m
+    p[ix.F_COUL] = m.coulomb_friction_n
+    p[ix.K_C] = m.coulomb_velocity_mm_s * MM
+    p[ix.X_MIN], p[ix.X_MAX] = bench_travel(bench)
+    p[ix.K_STOP] = m.end_stop_stiffness_n_m
+    p[ix.D_STOP] = m.end_stop_damping_ns_m
+    p[ix.V_MIN] = 1e-3 * min(p[ix.V01], p[ix.V02], p[ix.V03], p[ix.V04])
+    return p
+
+
+def constant_schedule_row(bench: Bench) -> np.ndarray:
+    """Schedule row (supply, tank, force, leak areas, air ratio) of the bench file, SI."""
+    row = np.zeros(ix.N_SCHED)
+    row[ix.S_PS] = bench.supply.supply_pressure_bar * BAR
+    row[ix.S_PT] = bench.supply.tank_pressure_bar * BAR
+    row[ix.S_FEXT] = 0.0
+    row[ix.S_ALI] = bench.leakage.internal_area_mm2 * MM**2
+    row[ix.S_ALE1] = bench.leakage.external_1_area_mm2 * MM**2
+    row[ix.S_ALE2] = bench.leakage.external_2_area_mm2 * MM**2
+    row[ix.S_EPS] = bench.fluid.air_ratio
+    return row
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Measurement model in SI (ch. 10, 11 intro, E.2.1)."""
+
+    dt: float  # sample period [s]
+    sigma: np.ndarray  # noise std per measurement channel (indices Y_*), SI
+    pressure_tau: float  # first-order lag time constant [s]; 0 = no lag
+    delay_samples: int
+    velocity_from_position: bool
+    velocity_filter_b: np.ndarray  # discrete differentiating filter x -> v
+    velocity_filter_a: np.ndarray
+
+
+def pressure_time_constant(rise_time_s: float) -> float:
+    """First-order lag with the given 10-90 % rise time: t_r = ln(9) tau."""
+    return rise_time_s / math.log(9.0)
+
+
+def sensor_params(bench: Bench) -> SensorParams:
+    from hydraulic_ftc.sensors import velocity_differentiator
+
+    s = bench.sensors
+    dt = 1.0 / s.sample_rate_hz
+    sigma = np.zeros(ix.N_MEAS)
+    sigma[ix.Y_POS] = s.position_sigma_mm * MM
+    sigma[ix.Y_VEL] = s.velocity_sigma_mm_s * MM
+    sigma[ix.Y_P1] = sigma[ix.Y_P2] = s.test_pressure_sigma_bar * BAR
+    sigma[ix.Y_P3] = sigma[ix.Y_P4] = s.load_pressure_sigma_bar * BAR
+    # supply and return are measured by the test-cylinder transmitters (ch. 10)
+    sigma[ix.Y_PS] = sigma[ix.Y_PT] = s.test_pressure_sigma_bar * BAR
+    b, a = velocity_differentiator(s.velocity_filter_hz, dt)
+    return SensorParams(
+        dt=dt,
+        sigma=sigma,
+        pressure_tau=pressure_time_constant(s.pressure_rise_time_ms * 1e-3),
+        delay_samples=s.control_delay_samples,
+        velocity_from_position=s.velocity_from_position,
+        velocity_filter_b=b,
+        velocity_filter_a=a,
+    )
+
+
+def stiffness(bench: Bench, x: float, include_load: bool = True, beta: float | None = None):
+    """Hydraulic stiffness K_h(x) of (5.23) [N/m], with beta = beta_F unless given."""
+    p = plant_params(bench)
+    beta = p[ix.BETA_F] if beta is None else beta
+    v1 = p[ix.V01] + p[ix.A1] * x
+    v2 = p[ix.V02] - p[ix.A2] * x
+    k = p[ix.A1] ** 2 / v1 + p[ix.A2] ** 2 / v2
+    if include_load:
+        v3 = p[ix.V03] - p[ix.A3] * x
+        v4 = p[ix.V04] + p[ix.A4] * x
+        k += p[ix.A3] ** 2 / v3 + p[ix.A4] ** 2 / v4
+    return beta * k
+
+
+def natural_frequency(
+    bench: Bench,
+    x: float,
+    mass: float | None = None,
+    include_load: bool = False,
+    beta: float | None = None,
+) -> float:
+    """omega_n,cyl(x) = sqrt(K_h(x) / M_eq) [rad/s], (5.22)-(5.23).
+
+    ``include_load=False`` keeps only the test-cylinder terms (the 640 rad/s of 5.1.3);
+    ``True`` adds the load-cylinder chambers 3 and 4 of (5.23).
+    """
+    m = bench.mechanics.moving_mass_kg if mass is None else mass
+    return math.sqrt(stiffness(bench, x, include_load, beta) / m)

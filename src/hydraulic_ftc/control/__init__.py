@@ -1,0 +1,1 @@
+"""Controllers with a uniform discrete step (open loop, baseline; the IARC plugs in here)."""

@@ -1,0 +1,99 @@
+"""Open-loop valve commands and the baseline controller, behind the common step interface.
+
+Every controller in :mod:`hydraulic_ftc.control` is a compiled ``step`` over plain arrays:
+``step(cp, cs, y, r, dt, u)`` with parameter vector ``cp``, mutable state ``cs``, measurement
+``y`` (indices ``Y_*``), reference ``r`` (indices ``R_*``), sample period ``dt`` and output
+``u = [u_test, u_load]``. The kernel dispatches on an integer controller id.
+
+Baseline (ch. 7 is the real controller; this is the reference point to beat):
+
+* test valve: velocity feed-forward plus proportional position feedback, as a flow demand
+  Q1 = A1 (v_ref + k_p (x_ref - x)) turned into a spool command by inverting the valve
+  flow equation with the measured pressures;
+* load valve: velocity feed-forward Q3 = -A3 v_ref so the load cylinder follows without
+  locking, plus a weak force feedback towards the force reference (default 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from hydraulic_ftc.physics import indices as ix
+from hydraulic_ftc.physics.rig import command_for_flow
+
+CTRL_OPEN_LOOP = 0
+CTRL_BASELINE = 1
+CONTROLLER_IDS = {"open_loop": CTRL_OPEN_LOOP, "baseline": CTRL_BASELINE}
+
+# baseline parameter vector
+BP_KP = 0  # position gain [1/s]
+BP_KF = 1  # load force gain [m3/s/N]
+BP_F_REF = 2  # load cylinder force reference [N]
+BP_KQ_T = 3
+BP_KQ_L = 4
+BP_A1 = 5
+BP_A3 = 6
+BP_A4 = 7
+BP_DP_MIN = 8  # pressure-drop floor of the inversion [Pa]
+BP_DP_TR = 9
+N_BP = 10
+
+
+@dataclass(frozen=True)
+class BaselineGains:
+    """Gains of the baseline controller (SI)."""
+
+    kp: float = 40.0  # [1/s]
+    kf: float = 1e-7  # [m3/s/N]: ~20 ms force loop on the load chamber
+    f_ref: float = 0.0  # [N]
+    dp_min: float = 5e5  # [Pa]
+
+    def __post_init__(self):
+        for name in ("kp", "kf", "dp_min"):
+            if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ValueError(f"baseline gain {name} must be finite and >= 0")
+
+
+def baseline_params(p: np.ndarray, gains: BaselineGains = BaselineGains()) -> np.ndarray:
+    cp = np.zeros(N_BP)
+    cp[BP_KP] = gains.kp
+    cp[BP_KF] = gains.kf
+    cp[BP_F_REF] = gains.f_ref
+    cp[BP_KQ_T] = p[ix.KQ_T]
+    cp[BP_KQ_L] = p[ix.KQ_L]
+    cp[BP_A1] = p[ix.A1]
+    cp[BP_A3] = p[ix.A3]
+    cp[BP_A4] = p[ix.A4]
+    cp[BP_DP_MIN] = gains.dp_min
+    cp[BP_DP_TR] = p[ix.DP_TR]
+    return cp
+
+
+@njit(cache=True, error_model="numpy")
+def baseline_step(cp, cs, y, r, dt, u):
+    ps = y[ix.Y_PS]
+    pt = y[ix.Y_PT]
+    q1 = cp[BP_A1] * (r[ix.R_VEL] + cp[BP_KP] * (r[ix.R_POS] - y[ix.Y_POS]))
+    u[0] = command_for_flow(q1, y[ix.Y_P1], ps, pt, cp[BP_KQ_T], cp[BP_DP_TR], cp[BP_DP_MIN])
+    f_load = y[ix.Y_P3] * cp[BP_A3] - y[ix.Y_P4] * cp[BP_A4]
+    q3 = -cp[BP_A3] * r[ix.R_VEL] - cp[BP_KF] * (f_load - cp[BP_F_REF])
+    u[1] = command_for_flow(q3, y[ix.Y_P3], ps, pt, cp[BP_KQ_L], cp[BP_DP_TR], cp[BP_DP_MIN])
+
+
+@njit(cache=True, error_model="numpy")
+def open_loop_step(u_profile_k, u):
+    """Open loop: the commands are the k-th row of a profile (e.g. replayed from a CSV)."""
+    u[0] = min(max(u_profile_k[0], -1.0), 1.0)
+    u[1] = min(max(u_profile_k[1], -1.0), 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def controller_step(ctrl_id, cp, cs, y, r, u_profile_k, dt, u):
+    """Dispatch to the controller ``ctrl_id`` (the one place the kernel branches)."""
+    if ctrl_id == CTRL_BASELINE:
+        baseline_step(cp, cs, y, r, dt, u)
+    else:
+        open_loop_step(u_profile_k, u)

@@ -1,0 +1,20 @@
+"""Exceptions raised by hydraulic_ftc.
+
+Every validation error names the offending field so a user can fix the input.
+"""
+
+
+class HftcError(Exception):
+    """Base class for all hydraulic_ftc errors."""
+
+
+class ConfigError(HftcError):
+    """A configuration file or value is malformed or out of range."""
+
+
+class TrajectoryError(HftcError):
+    """A reference trajectory is malformed (NaN, non-increasing time, outside the stroke)."""
+
+
+class SimulationError(HftcError):
+    """A simulation could not be run or produced non-finite values."""

@@ -1,0 +1,1 @@
+"""Pure, compiled functions of the bench physics (thesis ch. 5)."""

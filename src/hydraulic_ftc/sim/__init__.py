@@ -1,0 +1,1 @@
+"""The compiled closed-loop kernel and its Python API."""
