@@ -7,13 +7,11 @@ Quick start::
     print(res.summary()["rms_position_error_mm"])
 """
 
+from hydraulic_ftc import _numba_cache  # noqa: F401  (must run before numba compiles)
 from hydraulic_ftc.config import Bench, load_bench
 from hydraulic_ftc.errors import ConfigError, HftcError, SimulationError, TrajectoryError
 from hydraulic_ftc.sim.result import Result
-try:
-    from hydraulic_ftc.sim.simulate import simulate
-except ImportError:  # TEMP until trajectories lands
-    simulate = None
+from hydraulic_ftc.sim.simulate import simulate
 
 __version__ = "0.1.0"
 __all__ = [

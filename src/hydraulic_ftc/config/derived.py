@@ -178,3 +178,34 @@ def natural_frequency(
     """
     m = bench.mechanics.moving_mass_kg if mass is None else mass
     return math.sqrt(stiffness(bench, x, include_load, beta) / m)
+
+
+# |h lambda| kept below this for the explicit RK4 part (its stability boundary is 2.6-2.8)
+RK4_STABLE_HLAMBDA = 2.0
+
+
+def fastest_explicit_rate(bench: Bench) -> float:
+    """Largest |eigenvalue| [1/s] of the part of the model integrated explicitly.
+
+    Candidates: the hydraulic stiffness over the whole travel (5.22)-(5.23) with pure oil,
+    the two spools (5.21), the end stop (spring and damper on the moving mass). The
+    Coulomb-friction stiffness is excluded: the split integrator treats it implicitly.
+    """
+    lo, hi = bench_travel(bench)
+    m = bench.mechanics.moving_mass_kg
+    w_hyd = max(math.sqrt(stiffness(bench, x, include_load=True) / m) for x in (lo, 0.0, hi))
+    rates = [w_hyd]
+    for v in (bench.test_valve, bench.load_valve):
+        z, w = v.damping, v.natural_frequency_rad_s
+        rates.append(w * (z + math.sqrt(z * z - 1)) if z > 1 else w)
+    k, d = bench.mechanics.end_stop_stiffness_n_m, bench.mechanics.end_stop_damping_ns_m
+    zs = d / (2 * math.sqrt(k * m))
+    ws = math.sqrt(k / m)
+    rates.append(ws * (zs + math.sqrt(zs * zs - 1)) if zs > 1 else ws)
+    return max(rates)
+
+
+def required_substeps(bench: Bench) -> int:
+    """Fewest RK4 sub-steps per sample that keep the explicit part stable."""
+    dt = 1.0 / bench.sensors.sample_rate_hz
+    return max(1, math.ceil(dt * fastest_explicit_rate(bench) / RK4_STABLE_HLAMBDA))

@@ -154,12 +154,14 @@ def test_force(s, p):
 
 
 @njit(cache=True, error_model="numpy")
-def derivative(s, u_t, u_l, sched, p, ds, q):
+def derivative(s, u_t, u_l, sched, p, ds, q, with_friction=True):
     """ds/dt of the bench state ``s`` for valve commands u_t, u_l in [-1, 1].
 
     ``sched`` holds supply/tank pressure, external force, leak areas and air ratio
     (indices ``S_*``); ``p`` the SI parameters (indices in :mod:`.indices`); ``q`` is a
     scratch array of length 4. Writes ``ds`` (length N_STATE).
+    ``with_friction=False`` leaves out the friction force (5.3): the split integrator
+    :func:`split_step` treats it implicitly.
     """
     x = s[ix.X_POS]
     v = s[ix.X_VEL]
@@ -176,13 +178,9 @@ def derivative(s, u_t, u_l, sched, p, ds, q):
     ds[ix.P3] = b3 / v3 * (q[2] + p[ix.A3] * v)
     ds[ix.P4] = b4 / v4 * (q[3] - p[ix.A4] * v)
     # Newton (5.1) with friction (5.3), the load cylinder, external force and end stops
-    f = (
-        test_force(s, p)
-        - load_force(s, p)
-        - friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C])
-        - sched[ix.S_FEXT]
-        + end_stop_force(x, v, p)
-    )
+    f = test_force(s, p) - load_force(s, p) - sched[ix.S_FEXT] + end_stop_force(x, v, p)
+    if with_friction:
+        f -= friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C])
     ds[ix.X_POS] = v
     ds[ix.X_VEL] = f / p[ix.MASS]
     # spool dynamics (5.21), K_v = 1 on the normalised command
@@ -204,21 +202,62 @@ def clamp_state(s, p):
 
 
 @njit(cache=True, error_model="numpy")
+def friction_substep(v0, tau, p):
+    """Advance M dv/dt = -F_fric(v) by ``tau`` with the trapezoidal rule, solved exactly.
+
+    The tanh Coulomb term of (5.3) has slope F_c / k_c = 2e5 Ns/m at v = 0, i.e. an
+    eigenvalue of about -9000 1/s on a 25 kg rod: too stiff for an explicit step of 0.5 ms.
+    The trapezoidal rule is A-stable and second order; g(v1) = M v1 + tau/2 F(v1) - c is
+    increasing, its root lies between 0 and c / M, and a bracketed Newton finds it.
+    """
+    m = p[ix.MASS]
+    b, fc, kc = p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C]
+    half = 0.5 * tau
+    c = m * v0 - half * friction_force(v0, b, fc, kc)
+    lo = min(0.0, c / m)
+    hi = max(0.0, c / m)
+    v = min(max(v0, lo), hi)
+    for _ in range(50):
+        th = math.tanh(v / kc)
+        g = m * v + half * (b * v + fc * th) - c
+        if g > 0.0:
+            hi = v
+        else:
+            lo = v
+        dg = m + half * (b + fc / kc * (1.0 - th * th))
+        vn = v - g / dg
+        if vn <= lo or vn >= hi:
+            vn = 0.5 * (lo + hi)
+        if abs(vn - v) <= 1e-15 + 1e-12 * abs(v):
+            return vn
+        v = vn
+    return v
+
+
+@njit(cache=True, error_model="numpy")
 def rk4_step(s, u_t, u_l, sched, p, h, k1, k2, k3, k4, tmp, q):
-    """One classical Runge-Kutta step of length h, in place on ``s``."""
+    """One step of length h, in place on ``s``: Strang splitting of the stiff friction.
+
+    friction half step (implicit, :func:`friction_substep`) -> classical RK4 of everything
+    else -> friction half step. Second order overall; RK4 carries the hydraulics, spool and
+    end stops, whose fastest modes (~2000 rad/s at the stops) stay well inside its
+    stability region at the default 0.5 ms (see docs/model.md for the measurements).
+    """
     n = s.shape[0]
-    derivative(s, u_t, u_l, sched, p, k1, q)
+    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)
+    derivative(s, u_t, u_l, sched, p, k1, q, False)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k1[i]
-    derivative(tmp, u_t, u_l, sched, p, k2, q)
+    derivative(tmp, u_t, u_l, sched, p, k2, q, False)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k2[i]
-    derivative(tmp, u_t, u_l, sched, p, k3, q)
+    derivative(tmp, u_t, u_l, sched, p, k3, q, False)
     for i in range(n):
         tmp[i] = s[i] + h * k3[i]
-    derivative(tmp, u_t, u_l, sched, p, k4, q)
+    derivative(tmp, u_t, u_l, sched, p, k4, q, False)
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)
     clamp_state(s, p)
 
 

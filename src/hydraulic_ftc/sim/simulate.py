@@ -12,7 +12,12 @@ import numpy as np
 
 from hydraulic_ftc import trajectories as tr
 from hydraulic_ftc.config import Bench, load_bench
-from hydraulic_ftc.config.derived import constant_schedule_row, plant_params, sensor_params
+from hydraulic_ftc.config.derived import (
+    constant_schedule_row,
+    plant_params,
+    required_substeps,
+    sensor_params,
+)
 from hydraulic_ftc.control.baseline import (
     CONTROLLER_IDS,
     CTRL_BASELINE,
@@ -220,6 +225,7 @@ def prepare(
     n_sub = bench.simulation.plant_substeps if substeps is None else int(substeps)
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
+    n_sub = max(n_sub, required_substeps(bench))
     s0 = initial_state(p, sched[0], traj.x[0])
     lag0 = np.zeros(6)
     lag_init(lag0, s0, sched[0])
