@@ -94,7 +94,7 @@ def simulate(
         table.add_row(f"{c} min / max [bar]", f"{s[f'min_{c}_bar']:.1f} / {s[f'max_{c}_bar']:.1f}")
     table.add_row("max |test valve command|", f"{s['max_abs_valve_command_test']:.3f}")
     console.print(table)
-    for name, path in sorted(files.items()):
+    for _, path in sorted(files.items()):
         console.print(f"  wrote {path}")
 
 

@@ -22,7 +22,8 @@ def plot_run(data: dict, path: str | Path, title: str = "") -> Path:
     ax[1].plot(t, 1e3 * (data["x_ref"] - data["x_meas"]), lw=0.5, alpha=0.6, label="measured")
     ax[1].set_ylabel("position error [mm]")
     ax[1].legend(loc="best")
-    for c, lab in (("p1", "p1 test A"), ("p2", "p2 test B"), ("p3", "p3 load A"), ("p4", "p4 load B")):
+    labels = (("p1", "p1 test A"), ("p2", "p2 test B"), ("p3", "p3 load A"), ("p4", "p4 load B"))
+    for c, lab in labels:
         ax[2].plot(t, 1e-5 * data[c], lw=1, label=lab)
     ax[2].plot(t, 1e-5 * data["ps"], "k:", lw=1, label="supply")
     ax[2].set_ylabel("pressure [bar]")

@@ -15,6 +15,8 @@ from hydraulic_ftc.config.bench import Bench, Cylinder, Valve
 from hydraulic_ftc.physics import indices as ix
 
 BAR = 1e5  # Pa
+# the integrator treats F_c (tanh(v/k_c) - tanh(v/(10 k_c))) implicitly (physics.rig)
+COULOMB_SPLIT_FACTOR = 10.0
 L_MIN = 1e-3 / 60.0  # m3/s
 MM = 1e-3  # m
 LITRE = 1e-3  # m3
@@ -92,6 +94,7 @@ def plant_params(bench: Bench) -> np.ndarray:
     p[ix.K_STOP] = m.end_stop_stiffness_n_m
     p[ix.D_STOP] = m.end_stop_damping_ns_m
     p[ix.V_MIN] = 1e-3 * min(p[ix.V01], p[ix.V02], p[ix.V03], p[ix.V04])
+    p[ix.K_SPLIT] = COULOMB_SPLIT_FACTOR * p[ix.K_C]
     return p
 
 
@@ -189,12 +192,16 @@ def fastest_explicit_rate(bench: Bench) -> float:
 
     Candidates: the hydraulic stiffness over the whole travel (5.22)-(5.23) with pure oil,
     the two spools (5.21), the end stop (spring and damper on the moving mass). The
-    Coulomb-friction stiffness is excluded: the split integrator treats it implicitly.
+    Coulomb-friction stiffness near v = 0 is excluded (the split integrator treats it
+    implicitly); the viscous and the wide-tanh Coulomb slopes are included.
     """
     lo, hi = bench_travel(bench)
-    m = bench.mechanics.moving_mass_kg
+    mech = bench.mechanics
+    m = mech.moving_mass_kg
     w_hyd = max(math.sqrt(stiffness(bench, x, include_load=True) / m) for x in (lo, 0.0, hi))
-    rates = [w_hyd]
+    k_split = COULOMB_SPLIT_FACTOR * mech.coulomb_velocity_mm_s * MM
+    damping = (mech.viscous_friction_ns_m + mech.coulomb_friction_n / k_split) / m
+    rates = [w_hyd, damping]
     for v in (bench.test_valve, bench.load_valve):
         z, w = v.damping, v.natural_frequency_rad_s
         rates.append(w * (z + math.sqrt(z * z - 1)) if z > 1 else w)

@@ -50,7 +50,8 @@ X_MAX = 27
 K_STOP = 28  # end-stop stiffness [N/m]
 D_STOP = 29  # end-stop damping [Ns/m]
 V_MIN = 30  # smallest chamber volume allowed in the continuity equation [m3]
-N_PARAM = 31
+K_SPLIT = 31  # numerical: tanh scale of the non-stiff Coulomb part [m/s] (rig.split_step)
+N_PARAM = 32
 
 # --- schedule: time-varying plant inputs, one row per control sample -------------------------
 S_PS = 0  # supply pressure, gauge [Pa]

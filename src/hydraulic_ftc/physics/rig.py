@@ -87,6 +87,18 @@ def friction_force(v, b, fc, kc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def coulomb_stiff_part(v, p):
+    """S(v) = F_c (tanh(v/k_c) - tanh(v/k_s)), k_s = K_SPLIT > k_c: the stiff part of (5.3).
+
+    The friction (5.3) = [B v + F_c tanh(v/k_s)] + S(v). The bracket has a slope the
+    explicit step handles; S carries the steep tanh at v = 0 (F_c / k_c = 2e5 Ns/m on a
+    25 kg rod: an eigenvalue near -9000 1/s) and vanishes once |v| >> k_s (1 N at 30 mm/s).
+    """
+    fc = p[ix.F_COUL]
+    return fc * (math.tanh(v / p[ix.K_C]) - math.tanh(v / p[ix.K_SPLIT]))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def end_stop_force(x, v, p):
     """One-sided spring-damper at the ends of travel; it never pulls."""
     if x > p[ix.X_MAX]:
@@ -154,14 +166,14 @@ def test_force(s, p):
 
 
 @njit(cache=True, error_model="numpy")
-def derivative(s, u_t, u_l, sched, p, ds, q, with_friction=True):
+def derivative(s, u_t, u_l, sched, p, ds, q, split=False):
     """ds/dt of the bench state ``s`` for valve commands u_t, u_l in [-1, 1].
 
     ``sched`` holds supply/tank pressure, external force, leak areas and air ratio
     (indices ``S_*``); ``p`` the SI parameters (indices in :mod:`.indices`); ``q`` is a
     scratch array of length 4. Writes ``ds`` (length N_STATE).
-    ``with_friction=False`` leaves out the friction force (5.3): the split integrator
-    :func:`split_step` treats it implicitly.
+    ``split=True`` leaves out the stiff Coulomb remainder :func:`coulomb_stiff_part`,
+    which the integrator (:func:`rk4_step`) treats implicitly.
     """
     x = s[ix.X_POS]
     v = s[ix.X_VEL]
@@ -179,7 +191,9 @@ def derivative(s, u_t, u_l, sched, p, ds, q, with_friction=True):
     ds[ix.P4] = b4 / v4 * (q[3] - p[ix.A4] * v)
     # Newton (5.1) with friction (5.3), the load cylinder, external force and end stops
     f = test_force(s, p) - load_force(s, p) - sched[ix.S_FEXT] + end_stop_force(x, v, p)
-    if with_friction:
+    if split:  # (5.3) less its stiff part S(v): the same friction with the wide tanh
+        f -= friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_SPLIT])
+    else:
         f -= friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C])
     ds[ix.X_POS] = v
     ds[ix.X_VEL] = f / p[ix.MASS]
@@ -203,34 +217,34 @@ def clamp_state(s, p):
 
 @njit(cache=True, error_model="numpy")
 def friction_substep(v0, tau, p):
-    """Advance M dv/dt = -F_fric(v) by ``tau`` with the trapezoidal rule, solved exactly.
+    """Advance M dv/dt = -S(v) (:func:`coulomb_stiff_part`) by ``tau``: trapezoidal rule.
 
-    The tanh Coulomb term of (5.3) has slope F_c / k_c = 2e5 Ns/m at v = 0, i.e. an
-    eigenvalue of about -9000 1/s on a 25 kg rod: too stiff for an explicit step of 0.5 ms.
-    The trapezoidal rule is A-stable and second order; g(v1) = M v1 + tau/2 F(v1) - c is
-    increasing, its root lies between 0 and c / M, and a bracketed Newton finds it.
+    A-stable and second order. g(v1) = M v1 + tau/2 S(v1) - c is increasing while
+    M > tau/2 F_c / k_s, which the sub-step rule guarantees (h (F_c / k_s) / M <= 2 and
+    tau = h / 2); its root lies between 0 and c / M; a bracketed Newton iteration finds it.
     """
     m = p[ix.MASS]
-    b, fc, kc = p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C]
+    fc, kc, ks = p[ix.F_COUL], p[ix.K_C], p[ix.K_SPLIT]
     half = 0.5 * tau
-    c = m * v0 - half * friction_force(v0, b, fc, kc)
+    c = m * v0 - half * coulomb_stiff_part(v0, p)
     lo = min(0.0, c / m)
     hi = max(0.0, c / m)
-    v = min(max(v0, lo), hi)
-    for _ in range(50):
-        th = math.tanh(v / kc)
-        g = m * v + half * (b * v + fc * th) - c
+    v = c / m  # away from v = 0, S is ~0 and this guess already solves g = 0
+    tol = 1e-13 * m
+    for _ in range(60):
+        t1 = math.tanh(v / kc)
+        t2 = math.tanh(v / ks)
+        g = m * v + half * fc * (t1 - t2) - c
+        if abs(g) <= tol * (abs(v) + kc):
+            return v
         if g > 0.0:
             hi = v
         else:
             lo = v
-        dg = m + half * (b + fc / kc * (1.0 - th * th))
-        vn = v - g / dg
-        if vn <= lo or vn >= hi:
-            vn = 0.5 * (lo + hi)
-        if abs(vn - v) <= 1e-15 + 1e-12 * abs(v):
-            return vn
-        v = vn
+        dg = m + half * fc * ((1.0 - t1 * t1) / kc - (1.0 - t2 * t2) / ks)
+        v = v - g / dg
+        if v <= lo or v >= hi:
+            v = 0.5 * (lo + hi)
     return v
 
 
@@ -238,23 +252,24 @@ def friction_substep(v0, tau, p):
 def rk4_step(s, u_t, u_l, sched, p, h, k1, k2, k3, k4, tmp, q):
     """One step of length h, in place on ``s``: Strang splitting of the stiff friction.
 
-    friction half step (implicit, :func:`friction_substep`) -> classical RK4 of everything
-    else -> friction half step. Second order overall; RK4 carries the hydraulics, spool and
-    end stops, whose fastest modes (~2000 rad/s at the stops) stay well inside its
-    stability region at the default 0.5 ms (see docs/model.md for the measurements).
+    implicit half step of the stiff Coulomb part S(v) (:func:`friction_substep`) ->
+    classical RK4 of everything else -> implicit half step. Second order overall; RK4
+    carries the hydraulics, spools, viscous friction and end stops, whose fastest modes
+    (config.derived.fastest_explicit_rate) set the number of sub-steps. Because S vanishes
+    away from v = 0, the splitting leaves the motion phases untouched (docs/model.md).
     """
     n = s.shape[0]
     s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)
-    derivative(s, u_t, u_l, sched, p, k1, q, False)
+    derivative(s, u_t, u_l, sched, p, k1, q, True)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k1[i]
-    derivative(tmp, u_t, u_l, sched, p, k2, q, False)
+    derivative(tmp, u_t, u_l, sched, p, k2, q, True)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k2[i]
-    derivative(tmp, u_t, u_l, sched, p, k3, q, False)
+    derivative(tmp, u_t, u_l, sched, p, k3, q, True)
     for i in range(n):
         tmp[i] = s[i] + h * k3[i]
-    derivative(tmp, u_t, u_l, sched, p, k4, q, False)
+    derivative(tmp, u_t, u_l, sched, p, k4, q, True)
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)

@@ -6,7 +6,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.sensors import lag_init, make_noise, sensor_vector
 from hydraulic_ftc.sim import record as rc
 from hydraulic_ftc.sim.kernel import STATUS_OK, run_kernel
+
+if TYPE_CHECKING:
+    from hydraulic_ftc.sim.result import Result
 
 
 @dataclass
@@ -195,7 +198,9 @@ def prepare(
         if duration is not None:
             raise ConfigError("duration: give it to the trajectory builder, not with a Trajectory")
         if abs(traj.dt - dt) > 1e-12:
-            raise TrajectoryError(f"trajectory dt {traj.dt} s differs from the sample period {dt} s")
+            raise TrajectoryError(
+                f"trajectory dt {traj.dt} s differs from the sample period {dt} s"
+            )
     else:
         kw = {} if x0 is None else {"x0": x0}
         traj = tr.make(trajectory, duration=duration, dt=dt, **kw)
