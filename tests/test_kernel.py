@@ -8,7 +8,7 @@ import pytest
 import hydraulic_ftc as hf
 from hydraulic_ftc import trajectories as tr
 from hydraulic_ftc.config import bench_with, load_bench, plant_params
-from hydraulic_ftc.config.derived import required_substeps
+from hydraulic_ftc.config.derived import constant_schedule_row, required_substeps
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import coulomb_stiff_part, friction_force, friction_substep
 from hydraulic_ftc.sim.reference import run_reference
@@ -85,20 +85,21 @@ def test_friction_split_reassembles_the_model():
     p = plant_params(load_bench())
     b, fc, kc, ks = p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C], p[ix.K_SPLIT]
     for v in (-0.3, -1e-3, 0.0, 5e-4, 0.02, 0.15):
-        assert friction_force(v, b, fc, ks) + coulomb_stiff_part(v, p) == pytest.approx(
+        assert friction_force(v, b, fc, ks) + coulomb_stiff_part(v, fc, p) == pytest.approx(
             friction_force(v, b, fc, kc), abs=1e-9)
-    assert abs(coulomb_stiff_part(0.03, p)) < 2.0  # negligible in the motion phases
+    assert abs(coulomb_stiff_part(0.03, fc, p)) < 2.0  # negligible in the motion phases
 
 
 def test_friction_substep_is_the_trapezoidal_rule():
     """The implicit step solves M (v1 - v0) = -tau/2 (S(v0) + S(v1)) exactly."""
     p = plant_params(load_bench())
-    m = p[ix.MASS]
+    m, fc = p[ix.MASS], p[ix.F_COUL]
+    sched = constant_schedule_row(load_bench())
     for v0 in (-0.2, -1e-3, -1e-5, 0.0, 2e-4, 0.05, 0.3):
         for tau in (1e-4, 5e-4, 1e-3):
-            v1 = friction_substep(v0, tau, p)
-            res = m * (v1 - v0) + 0.5 * tau * (coulomb_stiff_part(v0, p)
-                                               + coulomb_stiff_part(v1, p))
+            v1 = friction_substep(v0, tau, sched, p)
+            res = m * (v1 - v0) + 0.5 * tau * (coulomb_stiff_part(v0, fc, p)
+                                               + coulomb_stiff_part(v1, fc, p))
             assert abs(res) < 1e-9
             assert abs(v1) <= abs(v0) + 1e-15  # friction only dissipates
 

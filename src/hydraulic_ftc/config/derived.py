@@ -187,7 +187,7 @@ def natural_frequency(
 RK4_STABLE_HLAMBDA = 2.0
 
 
-def fastest_explicit_rate(bench: Bench) -> float:
+def fastest_explicit_rate(bench: Bench, sched: np.ndarray | None = None) -> float:
     """Largest |eigenvalue| [1/s] of the part of the model integrated explicitly.
 
     Candidates: the hydraulic stiffness over the whole travel (5.22)-(5.23) with pure oil,
@@ -198,9 +198,15 @@ def fastest_explicit_rate(bench: Bench) -> float:
     lo, hi = bench_travel(bench)
     mech = bench.mechanics
     m = mech.moving_mass_kg
+    b, fc = mech.viscous_friction_ns_m, mech.coulomb_friction_n
+    if sched is not None:  # ideal load emulation adds mass and friction over time
+        m_t = m + sched[:, ix.S_M_ADD]
+        m = float(np.min(m_t))
+        b = float(np.max((b + sched[:, ix.S_B_ADD]) / m_t)) * m
+        fc = float(np.max((fc + sched[:, ix.S_FC_ADD]) / m_t)) * m
     w_hyd = max(math.sqrt(stiffness(bench, x, include_load=True) / m) for x in (lo, 0.0, hi))
     k_split = COULOMB_SPLIT_FACTOR * mech.coulomb_velocity_mm_s * MM
-    damping = (mech.viscous_friction_ns_m + mech.coulomb_friction_n / k_split) / m
+    damping = (b + fc / k_split) / m
     rates = [w_hyd, damping]
     for v in (bench.test_valve, bench.load_valve):
         z, w = v.damping, v.natural_frequency_rad_s
@@ -212,7 +218,7 @@ def fastest_explicit_rate(bench: Bench) -> float:
     return max(rates)
 
 
-def required_substeps(bench: Bench) -> int:
+def required_substeps(bench: Bench, sched: np.ndarray | None = None) -> int:
     """Fewest RK4 sub-steps per sample that keep the explicit part stable."""
     dt = 1.0 / bench.sensors.sample_rate_hz
-    return max(1, math.ceil(dt * fastest_explicit_rate(bench) / RK4_STABLE_HLAMBDA))
+    return max(1, math.ceil(dt * fastest_explicit_rate(bench, sched) / RK4_STABLE_HLAMBDA))

@@ -24,10 +24,6 @@ from numba import njit
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import command_for_flow
 
-CTRL_OPEN_LOOP = 0
-CTRL_BASELINE = 1
-CONTROLLER_IDS = {"open_loop": CTRL_OPEN_LOOP, "baseline": CTRL_BASELINE}
-
 # baseline parameter vector
 BP_KP = 0  # position gain [1/s]
 BP_KF = 1  # load force gain [m3/s/N]
@@ -88,12 +84,3 @@ def open_loop_step(u_profile_k, u):
     """Open loop: the commands are the k-th row of a profile (e.g. replayed from a CSV)."""
     u[0] = min(max(u_profile_k[0], -1.0), 1.0)
     u[1] = min(max(u_profile_k[1], -1.0), 1.0)
-
-
-@njit(cache=True, error_model="numpy")
-def controller_step(ctrl_id, cp, cs, y, r, u_profile_k, dt, u):
-    """Dispatch to the controller ``ctrl_id`` (the one place the kernel branches)."""
-    if ctrl_id == CTRL_BASELINE:
-        baseline_step(cp, cs, y, r, dt, u)
-    else:
-        open_loop_step(u_profile_k, u)

@@ -61,8 +61,14 @@ S_ALI = 3  # internal leakage area [m2]  (5.9)
 S_ALE1 = 4  # external leakage area, chamber 1 [m2]  (5.10)
 S_ALE2 = 5  # external leakage area, chamber 2 [m2]  (5.11)
 S_EPS = 6  # air ratio eps_A0 [-]  (5.15)
-N_SCHED = 7
-SCHED_NAMES = ("ps", "pt", "f_ext", "a_leak_int", "a_leak_ext1", "a_leak_ext2", "air_ratio")
+S_M_ADD = 7  # mass added to the rod (ideal load emulation) [kg]
+S_B_ADD = 8  # viscous friction added (ideal load emulation) [Ns/m]
+S_FC_ADD = 9  # Coulomb friction added (ideal load emulation) [N]
+N_SCHED = 10
+SCHED_NAMES = (
+    "ps", "pt", "f_ext", "a_leak_int", "a_leak_ext1", "a_leak_ext2", "air_ratio",
+    "mass_add", "viscous_add", "coulomb_add",
+)
 
 # --- measurement vector y (what the controller sees) --------------------------------------
 Y_POS = 0

@@ -87,14 +87,13 @@ def friction_force(v, b, fc, kc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def coulomb_stiff_part(v, p):
+def coulomb_stiff_part(v, fc, p):
     """S(v) = F_c (tanh(v/k_c) - tanh(v/k_s)), k_s = K_SPLIT > k_c: the stiff part of (5.3).
 
     The friction (5.3) = [B v + F_c tanh(v/k_s)] + S(v). The bracket has a slope the
     explicit step handles; S carries the steep tanh at v = 0 (F_c / k_c = 2e5 Ns/m on a
     25 kg rod: an eigenvalue near -9000 1/s) and vanishes once |v| >> k_s (1 N at 30 mm/s).
     """
-    fc = p[ix.F_COUL]
     return fc * (math.tanh(v / p[ix.K_C]) - math.tanh(v / p[ix.K_SPLIT]))
 
 
@@ -191,12 +190,14 @@ def derivative(s, u_t, u_l, sched, p, ds, q, split=False):
     ds[ix.P4] = b4 / v4 * (q[3] - p[ix.A4] * v)
     # Newton (5.1) with friction (5.3), the load cylinder, external force and end stops
     f = test_force(s, p) - load_force(s, p) - sched[ix.S_FEXT] + end_stop_force(x, v, p)
+    b = p[ix.B_VISC] + sched[ix.S_B_ADD]
+    fc = p[ix.F_COUL] + sched[ix.S_FC_ADD]
     if split:  # (5.3) less its stiff part S(v): the same friction with the wide tanh
-        f -= friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_SPLIT])
+        f -= friction_force(v, b, fc, p[ix.K_SPLIT])
     else:
-        f -= friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_C])
+        f -= friction_force(v, b, fc, p[ix.K_C])
     ds[ix.X_POS] = v
-    ds[ix.X_VEL] = f / p[ix.MASS]
+    ds[ix.X_VEL] = f / (p[ix.MASS] + sched[ix.S_M_ADD])
     # spool dynamics (5.21), K_v = 1 on the normalised command
     wt, wl = p[ix.WN_T], p[ix.WN_L]
     ds[ix.XV_T] = s[ix.XVD_T]
@@ -216,17 +217,18 @@ def clamp_state(s, p):
 
 
 @njit(cache=True, error_model="numpy")
-def friction_substep(v0, tau, p):
+def friction_substep(v0, tau, sched, p):
     """Advance M dv/dt = -S(v) (:func:`coulomb_stiff_part`) by ``tau``: trapezoidal rule.
 
     A-stable and second order. g(v1) = M v1 + tau/2 S(v1) - c is increasing while
     M > tau/2 F_c / k_s, which the sub-step rule guarantees (h (F_c / k_s) / M <= 2 and
     tau = h / 2); its root lies between 0 and c / M; a bracketed Newton iteration finds it.
     """
-    m = p[ix.MASS]
-    fc, kc, ks = p[ix.F_COUL], p[ix.K_C], p[ix.K_SPLIT]
+    m = p[ix.MASS] + sched[ix.S_M_ADD]
+    fc = p[ix.F_COUL] + sched[ix.S_FC_ADD]
+    kc, ks = p[ix.K_C], p[ix.K_SPLIT]
     half = 0.5 * tau
-    c = m * v0 - half * coulomb_stiff_part(v0, p)
+    c = m * v0 - half * coulomb_stiff_part(v0, fc, p)
     lo = min(0.0, c / m)
     hi = max(0.0, c / m)
     v = c / m  # away from v = 0, S is ~0 and this guess already solves g = 0
@@ -259,7 +261,7 @@ def rk4_step(s, u_t, u_l, sched, p, h, k1, k2, k3, k4, tmp, q):
     away from v = 0, the splitting leaves the motion phases untouched (docs/model.md).
     """
     n = s.shape[0]
-    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)
+    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, sched, p)
     derivative(s, u_t, u_l, sched, p, k1, q, True)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k1[i]
@@ -272,7 +274,7 @@ def rk4_step(s, u_t, u_l, sched, p, h, k1, k2, k3, k4, tmp, q):
     derivative(tmp, u_t, u_l, sched, p, k4, q, True)
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, p)
+    s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, sched, p)
     clamp_state(s, p)
 
 

@@ -3,8 +3,8 @@
 Per sample k (period dt, default 1 ms):
 
 1. the sensors are sampled from the plant state (:func:`hydraulic_ftc.sensors.measure`);
-2. the controller computes a new command (:func:`hydraulic_ftc.control.baseline.controller_step`);
-3. the command enters a delay line of ``delay`` samples (ch. 10: one sample);
+2. the controller computes a new command (:func:`hydraulic_ftc.control.dispatch.controller_step`);
+3. the command is limited to [-1, 1] and enters a delay line of ``delay`` samples (ch. 10);
 4. the row is recorded;
 5. the plant is advanced by ``n_sub`` RK4 sub-steps with the applied command held, the
    pressure-sensor lag advancing with it.
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hydraulic_ftc.control.baseline import controller_step
+from hydraulic_ftc.control.dispatch import controller_step
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import chamber_flows, rk4_step
 from hydraulic_ftc.sensors import SP_ALPHA, lag_update, measure
@@ -26,13 +26,15 @@ from hydraulic_ftc.sim import record as rc
 
 STATUS_OK = 0
 STATUS_NONFINITE = 1
+STATUS_ABORT = 2
 
 
 @njit(cache=True, error_model="numpy")
-def control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, dt, y, u):
-    """Sensors then controller at sample k; writes ``y`` and the new command ``u``."""
+def control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, csched,
+                   dt, y, u, diag):
+    """Sensors then controller at sample k; writes ``y``, the new command ``u``, ``diag``."""
     measure(s, lag, noise[k], sp, vb, va, zv, y)
-    controller_step(ctrl_id, cp, cs, y, ref[k], u_profile[k], dt, u)
+    controller_step(ctrl_id, cp, cs, y, ref[k], u_profile[k], csched[k], dt, u, diag)
 
 
 @njit(cache=True, error_model="numpy")
@@ -59,12 +61,14 @@ def record_row(rec, row, t, s, y, u_app, u_cmd, r, sched_k, p, q):
 
 @njit(cache=True, error_model="numpy")
 def run_kernel(
-    s, lag, p, sched, ref, noise, sp, vb, va, zv, ctrl_id, cp, cs, u_profile,
-    n_sub, dt, delay, u0, rec_every, rec,
+    s, lag, p, sched, ref, noise, sp, vb, va, zv, ctrl_id, cp, cs, u_profile, csched,
+    n_sub, dt, delay, u0, rec_every, rec, rec_diag, u_abort,
 ):
     """Run ``ref.shape[0]`` samples in place on ``s``; returns (samples done, status).
 
-    ``rec`` has one row per ``rec_every`` samples (columns: :data:`record.COLUMNS`).
+    ``rec`` has one row per ``rec_every`` samples (columns: :data:`record.COLUMNS`),
+    ``rec_diag`` the controller's diagnostics on the same rows. The run stops early with
+    STATUS_ABORT when |u_test| exceeds ``u_abort`` (a tuning run's early exit, D.2).
     """
     n = ref.shape[0]
     h = dt / n_sub
@@ -75,6 +79,7 @@ def run_kernel(
         ubuf[i, 0] = u0[0]
         ubuf[i, 1] = u0[1]
     y = np.zeros(ix.N_MEAS)
+    diag = np.zeros(rec_diag.shape[1])
     u = np.zeros(2)
     u_app = np.zeros(2)
     k1 = np.empty(ix.N_STATE)
@@ -84,13 +89,21 @@ def run_kernel(
     tmp = np.empty(ix.N_STATE)
     q = np.empty(4)
     for k in range(n):
-        control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, dt, y, u)
+        control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, csched,
+                       dt, y, u, diag)
+        if abs(u[0]) > u_abort or not np.isfinite(u[0]):
+            return k + 1, STATUS_ABORT
+        u[0] = min(max(u[0], -1.0), 1.0)  # the valve range (5.21): commands are limited here
+        u[1] = min(max(u[1], -1.0), 1.0)
         ubuf[k % nb, 0] = u[0]
         ubuf[k % nb, 1] = u[1]
         u_app[0] = ubuf[(k + 1) % nb, 0]
         u_app[1] = ubuf[(k + 1) % nb, 1]
         if k % rec_every == 0:
-            record_row(rec, k // rec_every, k * dt, s, y, u_app, u, ref[k], sched[k], p, q)
+            row = k // rec_every
+            record_row(rec, row, k * dt, s, y, u_app, u, ref[k], sched[k], p, q)
+            for i in range(diag.shape[0]):
+                rec_diag[row, i] = diag[i]
         for _ in range(n_sub):
             rk4_step(s, u_app[0], u_app[1], sched[k], p, h, k1, k2, k3, k4, tmp, q)
             lag_update(lag, s, sched[k], alpha)

@@ -42,13 +42,15 @@ def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
     u_app = np.zeros(2)
     q = np.empty(4)
     ds = np.empty(ix.N_STATE)
+    diag = np.zeros(max(prep.n_diag, 1))
     rec = np.zeros((n, rc.N_COLS))
     alpha = prep.sp[SP_ALPHA]
     sub_t = np.arange(1, n_sub + 1) * (dt / n_sub)
     nfev = 0
     for k in range(n):
         control_sample(k, s, lag, prep.noise, prep.sp, prep.vb, prep.va, zv, prep.ctrl_id,
-                       prep.cp, cs, prep.ref, prep.u_profile, dt, y, u)
+                       prep.cp, cs, prep.ref, prep.u_profile, prep.csched, dt, y, u, diag)
+        u = np.clip(u, -1.0, 1.0)  # as the kernel: commands limited to the valve range
         ubuf[k % nb] = u
         u_app[:] = ubuf[(k + 1) % nb]
         sched_k = prep.sched[k]

@@ -23,19 +23,33 @@ class Result:
     data: np.ndarray
     meta: dict[str, Any]
     bench: Bench | None = None
+    diag: np.ndarray | None = None  # controller diagnostics (IARC: DIAG_NAMES columns)
     _summary: dict | None = field(default=None, repr=False)
 
     @property
     def columns(self) -> tuple[str, ...]:
         return rc.COLUMNS
 
+    def _diag_index(self) -> dict[str, int]:
+        if self.diag is None:
+            return {}
+        from hydraulic_ftc.control.iarc_controller import DIAG_NAMES
+
+        return {n: i for i, (n, _) in enumerate(DIAG_NAMES)}
+
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in rc.COL:
-            raise KeyError(f"no column {name!r}; columns: {', '.join(rc.COLUMNS)}")
-        return self.data[:, rc.COL[name]]
+        if name in rc.COL:
+            return self.data[:, rc.COL[name]]
+        di = self._diag_index()
+        if name in di:
+            return self.diag[:, di[name]]
+        raise KeyError(f"no column {name!r}; columns: {', '.join(rc.COLUMNS + tuple(di))}")
 
     def as_dict(self) -> dict[str, np.ndarray]:
-        return {c: self.data[:, i] for i, c in enumerate(rc.COLUMNS)}
+        d = {c: self.data[:, i] for i, c in enumerate(rc.COLUMNS)}
+        for n, i in self._diag_index().items():
+            d[n] = self.diag[:, i]
+        return d
 
     @property
     def t(self) -> np.ndarray:
@@ -54,9 +68,16 @@ class Result:
             pa.field(name, pa.float64(), metadata={"unit": unit, "description": desc})
             for name, unit, _, desc in rc.COLUMN_SPEC
         ]
+        arrays = [pa.array(self.data[:, i]) for i in range(rc.N_COLS)]
+        if self.diag is not None:
+            from hydraulic_ftc.control.iarc_controller import DIAG_NAMES
+
+            for i, (name, unit) in enumerate(DIAG_NAMES):
+                fields.append(pa.field(name, pa.float64(),
+                                       metadata={"unit": unit, "description": "IARC"}))
+                arrays.append(pa.array(self.diag[:, i]))
         schema = pa.schema(fields, metadata={"hydraulic_ftc": json.dumps(self.meta)})
-        table = pa.Table.from_arrays([pa.array(self.data[:, i]) for i in range(rc.N_COLS)],
-                                     schema=schema)
+        table = pa.Table.from_arrays(arrays, schema=schema)
         pq.write_table(table, path)
         return Path(path)
 

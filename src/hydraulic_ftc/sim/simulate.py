@@ -18,18 +18,17 @@ from hydraulic_ftc.config.derived import (
     required_substeps,
     sensor_params,
 )
-from hydraulic_ftc.control.baseline import (
-    CONTROLLER_IDS,
-    CTRL_BASELINE,
-    BaselineGains,
-    baseline_params,
-)
+from hydraulic_ftc.config.scenario import Scenario, load_scenario
+from hydraulic_ftc.control import iarc_controller as ic
+from hydraulic_ftc.control.baseline import BaselineGains, baseline_params
+from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, CTRL_BASELINE, CTRL_IARC
+from hydraulic_ftc.control.setup import IarcOptions, describe, iarc_arrays
 from hydraulic_ftc.dsp import initial_state_for_constant
 from hydraulic_ftc.errors import ConfigError, SimulationError, TrajectoryError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.sensors import lag_init, make_noise, sensor_vector
 from hydraulic_ftc.sim import record as rc
-from hydraulic_ftc.sim.kernel import STATUS_OK, run_kernel
+from hydraulic_ftc.sim.kernel import STATUS_ABORT, STATUS_NONFINITE, STATUS_OK, run_kernel
 
 if TYPE_CHECKING:
     from hydraulic_ftc.sim.result import Result
@@ -53,11 +52,14 @@ class Prepared:
     cp: np.ndarray
     cs: np.ndarray
     u_profile: np.ndarray
+    csched: np.ndarray
+    n_diag: int
     n_sub: int
     dt: float
     delay: int
     s0: np.ndarray
     lag0: np.ndarray
+    u_abort: float = np.inf
     meta: dict[str, Any] = field(default_factory=dict)
 
 
@@ -98,6 +100,9 @@ def _column(name: str, value, t: np.ndarray) -> np.ndarray:
 
 
 _INPUT_LIMITS = {
+    "mass_add": (-20.0, 2e4),
+    "viscous_add": (-1.8e4, 1e5),
+    "coulomb_add": (-200.0, 1e4),
     "ps": (0.0, 400e5),
     "pt": (0.0, 50e5),
     "f_ext": (-1e6, 1e6),
@@ -181,10 +186,20 @@ def prepare(
     gains: BaselineGains | None = None,
     x0: float | None = None,
     substeps: int | None = None,
+    scenario: Scenario | str | None = None,
+    iarc: IarcOptions | None = None,
+    u_abort: float = np.inf,
 ) -> Prepared:
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
         bench = load_bench(bench)
+    if scenario is not None and not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if scenario is not None:
+        if not isinstance(trajectory, tr.Trajectory) and trajectory == "optimisation":
+            trajectory = scenario.trajectory  # the scenario's unless one was asked for
+        duration = scenario.duration_s if duration is None else duration
+        seed = scenario.seed if seed == 0 else seed
     if controller not in CONTROLLER_IDS:
         raise ConfigError(
             f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_IDS)}"
@@ -211,6 +226,10 @@ def prepare(
     n = len(traj.t)
     t = traj.t
     ref = np.ascontiguousarray(np.column_stack([traj.x, traj.v, traj.a, traj.j]))
+    inputs = dict(inputs or {})
+    csched = np.zeros((n, ic.N_CSCHED))
+    if scenario is not None:
+        inputs = _scenario_inputs(scenario, t, inputs, csched)
     sched = build_schedule(bench, t, inputs)
     u_profile = np.zeros((n, 2))
     if controller == "open_loop":
@@ -225,12 +244,24 @@ def prepare(
     elif valve_profile is not None:
         raise ConfigError("valve_profile is only used with controller 'open_loop'")
     ctrl_id = CONTROLLER_IDS[controller]
-    cp = baseline_params(p, gains or BaselineGains()) if ctrl_id == CTRL_BASELINE else np.zeros(1)
     cs = np.zeros(1)
+    ctrl_meta: dict[str, Any] = {}
+    if ctrl_id == CTRL_BASELINE:
+        cp = baseline_params(p, gains or BaselineGains())
+    elif ctrl_id == CTRL_IARC:
+        iarc = iarc or IarcOptions()
+        if iarc.initial is None:
+            if scenario is None:
+                raise ConfigError("controller 'iarc' needs a scenario or initial estimates")
+            iarc = IarcOptions(**{**iarc.__dict__, "initial": scenario.initial_estimates})
+        cp, cs = iarc_arrays(bench, p, dt, iarc)
+        ctrl_meta = describe(iarc, cp)
+    else:
+        cp = np.zeros(1)
     n_sub = bench.simulation.plant_substeps if substeps is None else int(substeps)
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
-    n_sub = max(n_sub, required_substeps(bench))
+    n_sub = max(n_sub, required_substeps(bench, sched))
     s0 = initial_state(p, sched[0], traj.x[0])
     lag0 = np.zeros(6)
     lag_init(lag0, s0, sched[0])
@@ -246,7 +277,11 @@ def prepare(
         "plant_substeps": n_sub,
         "control_delay_samples": sens.delay_samples,
         "inputs_overridden": sorted((inputs or {}).keys()),
+        "scenario": scenario.name if scenario is not None else None,
+        "load_mode": scenario.load_mode if scenario is not None else None,
     }
+    if ctrl_meta:
+        meta["iarc"] = ctrl_meta
     if gains is not None or ctrl_id == CTRL_BASELINE:
         g = gains or BaselineGains()
         meta["gains"] = {"kp_1_s": g.kp, "kf_m3_s_N": g.kf, "f_ref_N": g.f_ref}
@@ -265,39 +300,70 @@ def prepare(
         cp=cp,
         cs=cs,
         u_profile=np.ascontiguousarray(u_profile),
+        csched=np.ascontiguousarray(csched),
+        n_diag=ic.N_DIAG if ctrl_id == CTRL_IARC else 0,
         n_sub=n_sub,
         dt=dt,
         delay=sens.delay_samples,
         s0=s0,
         lag0=lag0,
+        u_abort=float(u_abort),
         meta=meta,
     )
 
 
-def run_prepared(prep: Prepared, record_every: int = 1) -> Result:
+def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarray) -> dict:
+    """Plant inputs (SI) and controller schedule from the scenario's signals."""
+    sig = sc.sampled(t)
+    out = {
+        "f_ext": sig["disturbance_force_n"],
+        "air_ratio": sig["air_ratio"],
+        "a_leak_int": sig["internal_leak_mm2"] * 1e-6,
+        "a_leak_ext1": sig["external_leak_1_mm2"] * 1e-6,
+        "a_leak_ext2": sig["external_leak_2_mm2"] * 1e-6,
+    }
+    if "supply_pressure_bar" in sig:
+        out["ps"] = sig["supply_pressure_bar"] * 1e5
+    emu = (sig["emulated_mass_kg"], sig["emulated_viscous_ns_m"], sig["emulated_coulomb_n"])
+    if sc.load_mode == "ideal":
+        out["mass_add"], out["viscous_add"], out["coulomb_add"] = emu
+    else:
+        csched[:, ic.CS_M_EMU], csched[:, ic.CS_B_EMU], csched[:, ic.CS_FC_EMU] = emu
+    out.update(inputs)  # explicit inputs win
+    return out
+
+
+def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False) -> Result:
     """Run the compiled kernel on a prepared problem (inputs are not modified)."""
     from hydraulic_ftc.sim.result import Result
 
     n = prep.ref.shape[0]
     if record_every < 1:
         raise ConfigError("record_every must be >= 1")
-    rec = np.zeros(((n + record_every - 1) // record_every, rc.N_COLS))
+    n_rec = (n + record_every - 1) // record_every
+    rec = np.zeros((n_rec, rc.N_COLS))
+    rec_diag = np.zeros((n_rec, max(prep.n_diag, 1)))
     s = prep.s0.copy()
     lag = prep.lag0.copy()
     zv = prep.zv.copy()
     cs = prep.cs.copy()
     done, status = run_kernel(
         s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
-        prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.n_sub, prep.dt, prep.delay,
-        np.zeros(2), record_every, rec,
+        prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt, prep.delay,
+        np.zeros(2), record_every, rec, rec_diag, prep.u_abort,
     )
-    if status != STATUS_OK:
+    meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
+                status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
+    if status == STATUS_NONFINITE or (status == STATUS_ABORT and not allow_abort):
+        what = ("the state became non-finite" if status == STATUS_NONFINITE
+                else f"|test valve command| exceeded {prep.u_abort}")
         raise SimulationError(
-            f"the state became non-finite at t = {done * prep.dt:.4f} s "
+            f"{what} at t = {done * prep.dt:.4f} s "
             f"(controller {prep.meta['controller']}); check gains and inputs"
         )
-    meta = dict(prep.meta, record_every=record_every)
-    return Result(data=rec, meta=meta, bench=prep.bench)
+    rows = (done + record_every - 1) // record_every
+    diag = rec_diag[:rows, :prep.n_diag] if prep.n_diag else None
+    return Result(data=rec[:rows], meta=meta, bench=prep.bench, diag=diag)
 
 
 def simulate(
@@ -313,6 +379,8 @@ def simulate(
     x0: float | None = None,
     substeps: int | None = None,
     record_every: int = 1,
+    scenario: Scenario | str | None = None,
+    iarc: IarcOptions | None = None,
 ) -> Result:
     """Simulate the bench in closed (or open) loop and return a :class:`Result`.
 
@@ -325,7 +393,7 @@ def simulate(
         with the same sample period (e.g. ``trajectories.from_csv``).
     duration : float, optional
         Length [s] for a named trajectory (its default otherwise).
-    controller : {"baseline", "open_loop"}
+    controller : {"baseline", "open_loop", "iarc"}
         ``open_loop`` needs ``valve_profile``.
     noise : bool
         Sensor noise on (seeded by ``seed``).
@@ -342,9 +410,14 @@ def simulate(
         Plant RK4 sub-steps per sample (default from the bench file).
     record_every : int
         Keep every n-th sample.
+    scenario : Scenario or name, optional
+        A fault scenario (``configs/scenarios``): trajectory, duration, seed, initial
+        estimates and the fault / emulation time profiles.
+    iarc : IarcOptions, optional
+        Settings of the IARC controller (``controller="iarc"``).
     """
     prep = prepare(
         bench, trajectory, duration, controller, noise, seed, inputs, valve_profile, gains, x0,
-        substeps,
+        substeps, scenario, iarc,
     )
     return run_prepared(prep, record_every)

@@ -1,0 +1,143 @@
+"""Typed, validated settings of the three RLS estimators, thesis ch. 7.2 and table 8.3.
+
+Everything is SI (the GA's normalisation scales of table 8.3 already applied in the preset
+files); the only non-SI fields say their unit in the name (``velocity_gate_mm_s``).
+
+* estimator 1: θ = [θ1, θ2, θ3, θ4] = [M, B, F_c, D1n]          (7.74), (7.77), (7.80)
+* estimator 2: θ = [θ5, θ6] = [1/β, D21n]                       (7.75), (7.78), (7.81)
+* estimator 3: θ = [θ5, θ7] = [1/β, D22n]                       (7.76), (7.79), (7.82)
+
+The projection bounds θ_min/θ_max are not estimator settings: they are the uncertain
+parameter ranges (table 8.1), which the control law's h2, h3 (8.5) use as well.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hydraulic_ftc.config.loader import DATA_DIR, load_model
+
+PRESETS_DIR = DATA_DIR / "presets"
+DEFAULT_ESTIMATOR = PRESETS_DIR / "estimator_table_8_3.toml"
+
+_PosFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+_PosOrInf = Annotated[float, Field(gt=0)]  # NaN fails gt=0; inf means "no limit"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RlsArrays(NamedTuple):
+    """What :func:`hydraulic_ftc.estimation.rls.rls_step` needs, SI, float64."""
+
+    gamma0: np.ndarray  # diagonal of Γ(0), also the reset value (7.89)-(7.90)
+    theta_dot_max: np.ndarray  # θ̇_M per parameter (7.91)
+    nu: float  # ν (7.87)
+    alpha: float  # α [1/s] (7.88)
+    rho_max: float  # ρ_M (7.91)
+    rho_min: float  # ρ_l (7.90)
+
+
+class _Rls(_Strict):
+    """Settings of one estimator; the list lengths are fixed by the subclasses."""
+
+    nu: float = Field(ge=0, allow_inf_nan=False, description="normalisation factor ν [-] (7.87)")
+    alpha: float = Field(ge=0, allow_inf_nan=False, description="forgetting factor α [1/s] (7.88)")
+    rho_max: float = Field(gt=0, description="maximum eigenvalue ρ_M of Γ (7.91); inf = off")
+    rho_min: float = Field(
+        ge=0, allow_inf_nan=False, description="covariance-reset eigenvalue ρ_l of Γ (7.90)"
+    )
+
+    @model_validator(mode="after")
+    def _rho_order(self):
+        if not self.rho_min < self.rho_max:
+            raise ValueError(
+                f"rho_min ({self.rho_min}) must be smaller than rho_max ({self.rho_max})"
+            )
+        return self
+
+    def arrays(self) -> RlsArrays:
+        """The SI arrays and scalars for the compiled step."""
+        return RlsArrays(
+            gamma0=np.array(self.gamma0, dtype=np.float64),
+            theta_dot_max=np.array(self.theta_dot_max, dtype=np.float64),
+            nu=float(self.nu),
+            alpha=float(self.alpha),
+            rho_max=float(self.rho_max),
+            rho_min=float(self.rho_min),
+        )
+
+
+class ForceEstimator(_Rls):
+    """Estimator 1: θ = [M kg, B Ns/m, F_c N, D1n N], (7.74), (7.77)."""
+
+    gamma0: list[_PosFinite] = Field(
+        min_length=4, max_length=4, description="diag Γ1(0), SI (7.89); 4 values"
+    )
+    theta_dot_max: list[_PosOrInf] = Field(
+        min_length=4,
+        max_length=4,
+        description="θ̇_M;1..4 [kg/s, Ns/m/s, N/s, N/s] (7.91); 4 values, inf allowed",
+    )
+
+
+class PressureEstimator(_Rls):
+    """Estimator 2 or 3: θ = [θ5 1/Pa, θ6 or θ7 m³/s], (7.75)-(7.76), (7.78)-(7.79)."""
+
+    gamma0: list[_PosFinite] = Field(
+        min_length=2, max_length=2, description="diag Γ(0), SI (7.89); 2 values"
+    )
+    theta_dot_max: list[_PosOrInf] = Field(
+        min_length=2,
+        max_length=2,
+        description="θ̇_M of [θ5 1/(Pa s), leakage m³/s²] (7.91); 2 values, inf allowed",
+    )
+
+
+class EstimatorSettings(_Strict):
+    """The estimator of ch. 7.2: SVF cut-off, excitation gates, three RLS settings."""
+
+    cutoff_hz: float = Field(
+        default=15.0,
+        gt=0,
+        description="SVF Butterworth cut-off [Hz] (7.73); 1 Hz in ch. 7.2, 15 Hz in ch. 12",
+    )
+    velocity_gate_mm_s: float = Field(
+        default=5.0,
+        ge=0,
+        description="no update while |x2f| < this [mm/s] (ch. 11.3.1); chosen, 1σ of the "
+        "velocity noise (ch. 11)",
+    )
+    acceleration_gate_m_s2: float = Field(
+        default=0.0,
+        ge=0,
+        description="no update while |s·x2f| < this [m/s²] (ch. 11.3.1); 0 = off",
+    )
+    estimator1: ForceEstimator
+    estimator2: PressureEstimator
+    estimator3: PressureEstimator
+
+    @property
+    def velocity_gate_m_s(self) -> float:
+        """The velocity gate in SI [m/s]."""
+        return self.velocity_gate_mm_s * 1e-3
+
+    def arrays(self) -> tuple[RlsArrays, RlsArrays, RlsArrays]:
+        """SI arrays of estimators 1, 2, 3 (index i - 1 for estimator i)."""
+        return (self.estimator1.arrays(), self.estimator2.arrays(), self.estimator3.arrays())
+
+
+def load_estimator(path: str | Path | None = None) -> EstimatorSettings:
+    """Load estimator settings from TOML (default: table 8.3 preset).
+
+    Raises
+    ------
+    hydraulic_ftc.errors.ConfigError
+        Naming each offending field.
+    """
+    return load_model(EstimatorSettings, DEFAULT_ESTIMATOR if path is None else path)

@@ -1,0 +1,148 @@
+"""Typed settings of the IARC control law (thesis ch. 7.1, 7.3.3, tables 8.1, 8.2, 9.1, 9.2).
+
+Units are SI inside; the TOML files use the thesis's units where they differ and say so in
+the key (``bulk_modulus_bar``, ``leak_l_min``). The normalisation scales of the GA tables are
+applied in the files (``k1 = 76.5 * 0.05`` is stored as 3.825).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hydraulic_ftc.config.loader import DATA_DIR, load_model
+
+PRESET_DIR = DATA_DIR / "presets"
+BAR = 1e5
+L_MIN = 1e-3 / 60.0
+
+THETA_NAMES = ("mass", "viscous", "coulomb", "d1n", "theta5", "d21n", "d22n")
+THETA_UNITS = ("kg", "Ns/m", "N", "N", "1/Pa", "m3/s", "m3/s")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Gains(_Strict):
+    """Linear gains k1..k3, the z2 scaling k_scale (7.118) and the robust-term widths."""
+
+    name: str = "gains"
+    k1_1_s: float = Field(gt=0, description="position gain k1 [1/s] (7.9)")
+    k2_ns_m: float = Field(gt=0, description="velocity gain k2 [Ns/m] (7.17)")
+    k3_m2_sn: float = Field(gt=0, description="force gain k3 [m2/(s N)] (7.48)")
+    k_scale_1_m: float = Field(gt=0, description="z2 weight k_scale [1/m] (7.118)")
+    eps2: float = Field(gt=0, description="epsilon_2 [N m/s] (7.21)")
+    eps3: float = Field(gt=0, description="epsilon_3 [N m2/s] (7.53)")
+
+
+class Bounds(_Strict):
+    """[min, max] of each uncertain parameter (tables 8.1 / 9.1), in the thesis's units."""
+
+    name: str = "ranges"
+    mass_kg: tuple[float, float]
+    viscous_ns_m: tuple[float, float]
+    coulomb_n: tuple[float, float]
+    d1n_n: tuple[float, float]
+    bulk_modulus_bar: tuple[float, float] = Field(
+        description="[min, max] of beta [bar]; theta5 = 1/beta spans [1/max, 1/min]"
+    )
+    d21n_l_min: tuple[float, float]
+    d22n_l_min: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Bounds:
+        for f in ("mass_kg", "viscous_ns_m", "coulomb_n", "d1n_n", "bulk_modulus_bar",
+                  "d21n_l_min", "d22n_l_min"):
+            lo, hi = getattr(self, f)
+            if not lo < hi:
+                raise ValueError(f"{f}: need min < max, got [{lo}, {hi}]")
+        if self.mass_kg[0] <= 0 or self.bulk_modulus_bar[0] <= 0:
+            raise ValueError("mass_kg and bulk_modulus_bar must be positive")
+        return self
+
+    def si(self) -> tuple[np.ndarray, np.ndarray]:
+        """theta_min, theta_max (7 values, SI)."""
+        lo = np.array([
+            self.mass_kg[0], self.viscous_ns_m[0], self.coulomb_n[0], self.d1n_n[0],
+            1.0 / (self.bulk_modulus_bar[1] * BAR), self.d21n_l_min[0] * L_MIN,
+            self.d22n_l_min[0] * L_MIN,
+        ])
+        hi = np.array([
+            self.mass_kg[1], self.viscous_ns_m[1], self.coulomb_n[1], self.d1n_n[1],
+            1.0 / (self.bulk_modulus_bar[0] * BAR), self.d21n_l_min[1] * L_MIN,
+            self.d22n_l_min[1] * L_MIN,
+        ])
+        return lo, hi
+
+
+class DesignBounds(_Strict):
+    """Signal bounds that size the robust gains h2 (7.24) and h3 (7.55).
+
+    The thesis defines h2, h3 from phi_max but gives no numbers for phi_max; these bounds
+    are the chosen "max" values (documented in docs/iarc.md).
+    """
+
+    acceleration_max_m_s2: float = Field(gt=0, description="max |reference acceleration|")
+    velocity_max_m_s: float = Field(gt=0, description="max |velocity|")
+    velocity_error_max_m_s: float = Field(ge=0, description="max |x2 - v_ref|")
+    jerk_max_m_s3: float = Field(ge=0, description="max |reference jerk|")
+    acceleration_estimate_error_max_m_s2: float = Field(
+        ge=0, description="max |x2_hat_dot - x2_dot|, sizes alpha_2u (7.36), (7.55)"
+    )
+    d1_max_n: float = Field(ge=0, description="max |D1 tilde| (7.24) [N]")
+    d2_flow_max_l_min: float = Field(ge=0, description="unmodelled flow bounding D2 tilde")
+
+
+class IarcSettings(_Strict):
+    """Everything the IARC law needs besides the bench geometry and the estimator."""
+
+    gains: Gains
+    bounds: Bounds
+    design: DesignBounds
+    coulomb_velocity_mm_s: float = Field(
+        gt=0, description="k_c of S(x2) = tanh(x2 / k_c) in the control law [mm/s]"
+    )
+    input_filter_hz: float = Field(
+        ge=0, description="1st-order low-pass on the IARC's measured inputs (11.2); 0 = off"
+    )
+    pressure_drop_min_bar: float = Field(gt=0, description="floor of sqrt(dp) in (7.58)")
+
+
+class InitialEstimates(_Strict):
+    """theta_hat(0) in the thesis's units (tables 8.1, 11.1)."""
+
+    mass_kg: float = Field(gt=0)
+    viscous_ns_m: float
+    coulomb_n: float
+    d1n_n: float
+    bulk_modulus_bar: float = Field(gt=0)
+    d21n_l_min: float
+    d22n_l_min: float
+
+    def si(self) -> np.ndarray:
+        return np.array([
+            self.mass_kg, self.viscous_ns_m, self.coulomb_n, self.d1n_n,
+            1.0 / (self.bulk_modulus_bar * BAR), self.d21n_l_min * L_MIN, self.d22n_l_min * L_MIN,
+        ])
+
+
+def _preset_path(kind: str, name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return PRESET_DIR / f"{kind}_{name_or_path}.toml"
+
+
+def list_presets(kind: str) -> list[str]:
+    return sorted(f.stem[len(kind) + 1:] for f in PRESET_DIR.glob(f"{kind}_*.toml"))
+
+
+def load_gains(name_or_path: str | Path = "table_9_2") -> Gains:
+    return load_model(Gains, _preset_path("gains", name_or_path))
+
+
+def load_bounds(name_or_path: str | Path = "table_9_1") -> Bounds:
+    return load_model(Bounds, _preset_path("ranges", name_or_path))

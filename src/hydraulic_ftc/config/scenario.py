@@ -1,0 +1,112 @@
+"""Scenarios as data: trajectory, duration, seed, initial estimates, fault time profiles.
+
+Units are in the key names. Physical faults act on the plant (leakage areas, air ratio,
+supply pressure, disturbance force); force-related faults are *emulated* by the load
+cylinder (app. B): the emulated mass and friction are added by the force controller, or
+directly to the plant in ``load_mode = "ideal"`` (so force-controller effects can be told
+apart from IARC effects, ch. 12.7).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hydraulic_ftc import faults
+from hydraulic_ftc.config.iarc import InitialEstimates
+from hydraulic_ftc.config.loader import DATA_DIR, load_model
+from hydraulic_ftc.errors import ConfigError
+
+SCENARIO_DIR = DATA_DIR / "scenarios"
+
+
+class Signals(BaseModel):
+    """Time profiles (see :mod:`hydraulic_ftc.faults`); a missing entry keeps its default."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    emulated_mass_kg: faults.Profile | None = None  # added to the bench's own moving mass
+    emulated_viscous_ns_m: faults.Profile | None = None  # added to the bench's B
+    emulated_coulomb_n: faults.Profile | None = None  # added to the bench's F_c
+    disturbance_force_n: faults.Profile | None = None  # external force opposing +x
+    air_ratio: faults.Profile | None = None  # eps_A0 in [0, 0.05]
+    internal_leak_mm2: faults.Profile | None = None  # A_LeakInt (5.9)
+    external_leak_1_mm2: faults.Profile | None = None  # A_LeakExt1 (5.10)
+    external_leak_2_mm2: faults.Profile | None = None  # A_LeakExt2 (5.11)
+    supply_pressure_bar: faults.Profile | None = None
+
+
+_LIMITS = {  # field: (min, max) of any sampled value
+    "emulated_mass_kg": (-20.0, 20000.0),
+    "emulated_viscous_ns_m": (-18000.0, 1e5),
+    "emulated_coulomb_n": (-200.0, 1e4),
+    "disturbance_force_n": (-5e4, 5e4),
+    "air_ratio": (0.0, 0.05),
+    "internal_leak_mm2": (0.0, 100.0),
+    "external_leak_1_mm2": (0.0, 100.0),
+    "external_leak_2_mm2": (0.0, 100.0),
+    "supply_pressure_bar": (1.0, 400.0),
+}
+
+
+class Scenario(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    description: str = ""
+    trajectory: str = Field(description="trajectory name (trajectories.TRAJECTORY_NAMES)")
+    duration_s: float = Field(gt=0)
+    seed: int = 0
+    load_mode: Literal["force_controller", "ideal"] = "force_controller"
+    initial_estimates: InitialEstimates
+    signals: Signals = Signals()
+    thesis_reference: str = ""
+
+    @model_validator(mode="after")
+    def _trajectory_known(self) -> Scenario:
+        from hydraulic_ftc.trajectories import TRAJECTORY_NAMES
+
+        if self.trajectory not in TRAJECTORY_NAMES:
+            raise ValueError(f"trajectory: {self.trajectory!r} is not one of {TRAJECTORY_NAMES}")
+        return self
+
+    def sampled(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """Every signal on the grid ``t`` (units of the key names), range-checked."""
+        defaults = {"emulated_mass_kg": 6500.0, "supply_pressure_bar": None}
+        out = {}
+        for name in Signals.model_fields:
+            prof = getattr(self.signals, name)
+            if prof is None and defaults.get(name, 0.0) is None:
+                continue
+            arr = faults.sample(prof, t, default=defaults.get(name, 0.0))
+            lo, hi = _LIMITS[name]
+            if not np.all(np.isfinite(arr)) or arr.min() < lo or arr.max() > hi:
+                raise ConfigError(
+                    f"scenario {self.name!r}: signals.{name}: values must lie in [{lo}, {hi}]"
+                )
+            out[name] = arr
+        return out
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return SCENARIO_DIR / f"{name_or_path}.toml"
+
+
+def list_scenarios() -> list[str]:
+    return sorted(f.stem for f in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = scenario_path(name_or_path)
+    if not path.is_file():
+        raise ConfigError(
+            f"scenario {str(name_or_path)!r} not found; shipped scenarios: "
+            f"{', '.join(list_scenarios())}"
+        )
+    return load_model(Scenario, path)
