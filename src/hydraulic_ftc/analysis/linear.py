@@ -433,20 +433,47 @@ def subsystem(sys, states: list[str], inputs: list[str], outputs: list[str]):
     )
 
 
-def hydraulic_natural_frequency(sys) -> float:
-    """|lambda| [rad/s] of the hydraulic-mechanical mode of a linear model.
+def _hydraulic_states(sys) -> list[int]:
+    return [i for i, s in enumerate(sys.state_labels) if s.startswith("p") or s in ("v", "x")]
 
-    Eigenvalues of the block of pressures and velocity (the spools are cascaded in front of
-    it and the position is a pure integrator, so both separate exactly); the complex pair
-    with the largest imaginary part is the oil-column resonance of (5.22).
+
+def hydraulic_mode(sys) -> tuple[float, float]:
+    """(|lambda| [rad/s], damping ratio [-]) of the oil-column resonance of a linear model.
+
+    Eigenvalues of the block of pressures, velocity and position (the spools are cascaded in
+    front of it, so their eigenvalues separate exactly); the complex pair with the largest
+    imaginary part is the hydraulic-mechanical mode whose undamped frequency (5.22)
+    approximates. ``(nan, nan)`` if the block is over-damped.
     """
-    labels = sys.state_labels
-    keep = [i for i, s in enumerate(labels) if s.startswith("p") or s == "v"]
+    keep = _hydraulic_states(sys)
     lam = np.linalg.eigvals(sys.A[np.ix_(keep, keep)])
-    lam = lam[np.abs(lam.imag) > 1e-6]
+    lam = lam[lam.imag > 1e-6]
     if len(lam) == 0:
-        return float("nan")  # over-damped: no resonance
-    return float(np.abs(lam[np.argmax(lam.imag)]))
+        return float("nan"), float("nan")
+    e = lam[np.argmax(lam.imag)]
+    return float(abs(e)), float(-e.real / abs(e))
+
+
+def hydraulic_natural_frequency(sys) -> float:
+    """|lambda| [rad/s] of the oil-column mode (:func:`hydraulic_mode`)."""
+    return hydraulic_mode(sys)[0]
+
+
+def spool_to_outputs(sys, spool: str = "xv"):
+    """The hydraulic part alone: spool *position* (state ``spool``) as the input.
+
+    The spool states are cascaded in front of the cylinder (nothing feeds back into them),
+    so the column of ``spool`` in A is the input matrix of the rest — the model of (A.10)
+    without the valve dynamics (5.21).
+    """
+    import control
+
+    keep = _hydraulic_states(sys)
+    j = sys.state_labels.index(spool)
+    return control.ss(sys.A[np.ix_(keep, keep)], sys.A[np.ix_(keep, [j])],
+                      sys.C[:, keep], np.zeros((sys.noutputs, 1)),
+                      states=[sys.state_labels[i] for i in keep], inputs=[spool],
+                      outputs=list(sys.output_labels))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -482,10 +509,12 @@ def natural_frequency_curves(
 
 def frequency_response(sys, omega: np.ndarray, inp: str, out: str):
     """Magnitude [output unit per input unit] and phase [deg, unwrapped] from ``inp`` to ``out``."""
+    import control
+
     i = sys.input_labels.index(inp)
     o = sys.output_labels.index(out)
-    h = np.array([sys(1j * w)[o, i] if sys.ninputs * sys.noutputs > 1 else sys(1j * w)
-                  for w in omega], dtype=complex).ravel()
+    r = control.frequency_response(sys, omega)
+    h = np.asarray(r.complex).reshape(sys.noutputs, sys.ninputs, len(omega))[o, i]
     return np.abs(h), np.degrees(np.unwrap(np.angle(h)))
 
 

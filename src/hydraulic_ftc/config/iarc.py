@@ -106,7 +106,13 @@ class IarcSettings(_Strict):
         gt=0, description="k_c of S(x2) = tanh(x2 / k_c) in the control law [mm/s]"
     )
     input_filter_hz: float = Field(
-        ge=0, description="1st-order low-pass on the IARC's measured inputs (11.2); 0 = off"
+        ge=0, description="1st-order low-pass on the IARC's measured x, v (11.2); 0 = off"
+    )
+    pressure_filter_hz: float = Field(
+        ge=0, description="1st-order low-pass on the IARC's measured pressures; 0 = off"
+    )
+    filter_reference: bool = Field(
+        description="pass the reference through the x/v filter too (removes its delay)"
     )
     pressure_drop_min_bar: float = Field(gt=0, description="floor of sqrt(dp) in (7.58)")
 

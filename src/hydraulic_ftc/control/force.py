@@ -25,6 +25,7 @@ Design helpers (Python, python-control) are imported lazily so the runtime part 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -424,8 +425,9 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
 
     Returns bandwidth [rad/s and Hz] of T = L/(1+L) (:func:`closed_loop_bandwidth`),
     overshoot [%], 10-90 % rise and 2 % settling time [s] of its unit step
-    (``control.step_info``), gain margin [dB] / phase margin [deg] with their frequencies
-    (``control.stability_margins``), the sensitivity peak Ms [-], and ``stable``.
+    (``control.step_info``), gain margin [dB] / phase margin [deg] with their frequencies and
+    the sensitivity peak Ms [-] (``control.stability_margins`` of ``control.frd(L, grid)``,
+    grid 1 rad/s .. 1e5 rad/s or Nyquist, 5000 points), and ``stable`` (closed-loop poles).
     """
     import control
 
@@ -434,8 +436,13 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
     poles = t_sys.poles()
     stable = bool(np.all(np.real(poles) < 0)) if t_sys.isctime() else bool(
         np.all(np.abs(poles) < 1))
-    with np.errstate(all="ignore"):
-        gm, pm, sm, wpc, wgc, wms = control.stability_margins(lp)
+    # margins of the frequency response on a dense grid (python-control's FRD method): its
+    # default grid/polynomial paths misplace Ms of these sampled high-order loops
+    w_hi = 1e5 if sampling is None else 0.999 * np.pi / sampling.dt
+    frd = control.frd(lp, np.logspace(0.0, np.log10(w_hi), 5000))
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        gm, pm, sm, wpc, wgc, wms = control.stability_margins(frd)
     out = {
         "stable": stable,
         "gain_margin_db": float(20 * np.log10(gm)) if gm and np.isfinite(gm) else float("inf"),
@@ -564,7 +571,7 @@ def design(
     for p in plants:
         # the sampled plant (sensor lag, ZOH, delay) once; only the controller varies
         lp = _sampled_plant(p.sys, sampling)
-        resp.append(np.array([complex(np.squeeze(lp(z))) for z in zw]))
+        resp.append(np.squeeze(control.frequency_response(lp, w).complex))
         tfp = control.ss2tf(lp)
         polys.append((np.ravel(tfp.num[0][0]), np.ravel(tfp.den[0][0])))
     lo_t, hi_t = np.log(spec.tau_min), np.log(spec.tau_max)
@@ -609,11 +616,13 @@ def design(
 
     z0 = np.log([start.kp, start.ki, start.kd, max(start.tau, spec.tau_min)])
     cands = []
-    for k in (1.0, 2.0, 4.0, 8.0):
-        zs = z0 + np.log([k, k, k, 1.0])
-        r = optimize.minimize(score, zs, method="Nelder-Mead",
-                              options={"maxfev": 2000, "xatol": 1e-4, "fatol": 1e-7})
-        cands.append((r.fun, r.x))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scipy's BadCoefficients for near-cancelling terms
+        for k in (1.0, 2.0, 4.0, 8.0):
+            zs = z0 + np.log([k, k, k, 1.0])
+            r = optimize.minimize(score, zs, method="Nelder-Mead",
+                                  options={"maxfev": 2000, "xatol": 1e-4, "fatol": 1e-7})
+            cands.append((r.fun, r.x))
     _, zz = min(cands, key=lambda c: c[0])
     kp, ki, kd, tau = unpack(zz)
     return PILead(kp=float(kp), ki=float(ki), kd=float(kd), tau=float(tau), name=name)

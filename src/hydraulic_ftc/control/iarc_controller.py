@@ -41,6 +41,7 @@ DIAG_NAMES = (
     ("z1", "m"), ("z2", "m/s"), ("z3", "N"), ("alpha2", "N"), ("q_l", "m2/s"),
     ("dalpha2c", "N/s"), ("f_ref_load", "N"), ("estimator_active", "-"),
     ("eps1", "N"), ("eps2", "m2/s"), ("eps3", "m2/s"),
+    ("x_filt", "m"), ("x_ref_filt", "m"),
 )
 N_DIAG = len(DIAG_NAMES)
 D_THETA = 0
@@ -48,12 +49,16 @@ D_Z1 = 7
 D_F_REF = 13
 D_ACTIVE = 14
 D_EPS = 15
+D_XF = 18
 
 # --- parameter vector cp ------------------------------------------------------------------------
 P_LAW = 0  # N_IP law parameters (control.iarc)
-P_IN_B = P_LAW + N_IP  # input filter (b0, b1, a0, a1) of a 1st-order low-pass
+P_IN_B = P_LAW + N_IP  # input filter (b0, b1, a0, a1) of a 1st-order low-pass: x, v, ref
 P_IN_A = P_IN_B + 2
-P_LOAD_B = P_IN_A + 2  # force controller, 5 + 5 coefficients (padded)
+P_PR_B = P_IN_A + 2  # the same for the pressures p1, p2, ps, pt
+P_PR_A = P_PR_B + 2
+P_FILT_REF = P_PR_A + 2  # 1.0: the reference passes the x/v filter too (no phase error)
+P_LOAD_B = P_FILT_REF + 1  # force controller, 5 + 5 coefficients (padded)
 N_LOAD = 5
 P_LOAD_A = P_LOAD_B + N_LOAD
 P_KFF = P_LOAD_A + N_LOAD  # load-valve velocity feed-forward [1/(m/s)]
@@ -66,10 +71,11 @@ N_CP = P_EST + est.N_EP
 
 # --- state vector cs -----------------------------------------------------------------------------
 S_IN = 0  # input filter states (6 channels: x, v, p1, p2, ps, pt; 1 value each)
-S_THETA = 6  # theta_hat (7) used by the law
-S_DTHETA = 13  # its rate (7)
-S_UPREV = 20  # previous commands (2)
-S_LOADZ = 22  # force controller state (N_LOAD - 1)
+S_REFF = 6  # reference filter states (4: x, v, a, jerk)
+S_THETA = 10  # theta_hat (7) used by the law
+S_DTHETA = 17  # its rate (7)
+S_UPREV = 24  # previous commands (2)
+S_LOADZ = 26  # force controller state (N_LOAD - 1)
 S_INIT = S_LOADZ + N_LOAD - 1  # 0 until the first sample initialised the filters
 S_EST = S_INIT + 1  # estimator state (iarc_estimator.N_ES)
 N_CS = S_EST + est.N_ES
@@ -84,11 +90,16 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
     lp = cp[P_LAW:P_LAW + N_IP]
     b_in = cp[P_IN_B:P_IN_B + 2]
     a_in = cp[P_IN_A:P_IN_A + 2]
+    b_pr = cp[P_PR_B:P_PR_B + 2]
+    a_pr = cp[P_PR_A:P_PR_A + 2]
     ep = cp[P_EST:P_EST + est.N_EP]
     es = cs[S_EST:S_EST + est.N_ES]
     if cs[S_INIT] == 0.0:  # start all filters at the first measurement: no start transient
         for i in range(6):
-            cs[S_IN + i] = (1.0 - b_in[0]) * y[IN_CHANNELS[i]]
+            b0 = b_in[0] if i < 2 else b_pr[0]
+            cs[S_IN + i] = (1.0 - b0) * y[IN_CHANNELS[i]]
+        for i in range(4):
+            cs[S_REFF + i] = (1.0 - b_in[0]) * r[i]
         est.init_state(ep, es, y, lp)
         cs[S_INIT] = 1.0
     # 1. load side: (B.2), (E.7) + feed-forward, on raw load pressures (11.2: no filter)
@@ -106,13 +117,22 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
     else:
         for i in range(7):
             dth[i] = 0.0
-    # 3. first-order low-pass on the law's inputs (11.2)
+    # 3. first-order low-pass on the law's inputs (11.2); the reference through the same
+    #    filter as x and v, so the filter's delay does not become a tracking error
     f = np.empty(6)
     for i in range(6):
-        f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
+        if i < 2:
+            f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
+        else:
+            f[i] = iir_step(b_pr, a_pr, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
+    rf = np.empty(4)
+    for i in range(4):
+        rf[i] = iir_step(b_in, a_in, cs[S_REFF + i:S_REFF + i + 1], r[i])
+        if cp[P_FILT_REF] < 0.5:
+            rf[i] = r[i]
     # 4. the law (7.1, 7.118)
     lo = np.empty(N_LO)
-    u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], r, lo)
+    u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], rf, lo)
     cs[S_UPREV] = u[0]
     cs[S_UPREV + 1] = u[1]
     for i in range(7):
@@ -125,3 +145,5 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
     diag[D_Z1 + 5] = lo[LO_DALPHA2C]
     diag[D_F_REF] = f_ref
     diag[D_ACTIVE] = active
+    diag[D_XF] = f[0]
+    diag[D_XF + 1] = rf[0]

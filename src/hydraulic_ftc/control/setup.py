@@ -28,6 +28,7 @@ from hydraulic_ftc.errors import ConfigError
 
 def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
                   coulomb_velocity_mm_s: float = 5.0, input_filter_hz: float = 15.0,
+                  pressure_filter_hz: float | None = None, filter_reference: bool = True,
                   pressure_drop_min_bar: float = 5.0) -> IarcSettings:
     """IARC settings from presets (names in data/presets or paths to TOML files)."""
     g = gains if not isinstance(gains, str) else load_gains(gains)
@@ -37,6 +38,9 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
     return IarcSettings(gains=g, bounds=b, design=d,
                         coulomb_velocity_mm_s=coulomb_velocity_mm_s,
                         input_filter_hz=input_filter_hz,
+                        pressure_filter_hz=(input_filter_hz if pressure_filter_hz is None
+                                            else pressure_filter_hz),
+                        filter_reference=filter_reference,
                         pressure_drop_min_bar=pressure_drop_min_bar)
 
 
@@ -62,15 +66,10 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions):
     s = opt.settings
     cp = np.zeros(ic.N_CP)
     cp[ic.P_LAW:ic.P_LAW + len(law_params(s, p))] = law_params(s, p)
-    if s.input_filter_hz > 0:
-        if s.input_filter_hz >= 0.5 / dt:
-            raise ConfigError("input_filter_hz must be below the Nyquist frequency")
-        tau = 1.0 / (2 * np.pi * s.input_filter_hz)
-        b_in, a_in = c2d_tf([1.0], [tau, 1.0], dt, method="zoh")  # (11.2): 1st-order low-pass
-    else:
-        b_in, a_in = np.array([1.0, 0.0]), np.array([1.0, 0.0])
-    cp[ic.P_IN_B:ic.P_IN_B + 2] = b_in
-    cp[ic.P_IN_A:ic.P_IN_A + 2] = a_in
+    for name, fc, ob, oa in (("input_filter_hz", s.input_filter_hz, ic.P_IN_B, ic.P_IN_A),
+                             ("pressure_filter_hz", s.pressure_filter_hz, ic.P_PR_B, ic.P_PR_A)):
+        cp[ob:ob + 2], cp[oa:oa + 2] = _first_order(name, fc, dt)
+    cp[ic.P_FILT_REF] = 1.0 if s.filter_reference else 0.0
     b, a = force.discretise(opt.force_controller, dt, method=opt.force_c2d)
     if len(b) > ic.N_LOAD:
         raise ConfigError(f"force controller of order {len(b) - 1} > {ic.N_LOAD - 1}")
@@ -99,6 +98,16 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions):
     return cp, cs
 
 
+def _first_order(name: str, fc: float, dt: float):
+    """1st-order low-pass at ``fc`` Hz discretised by scipy (ZOH); fc = 0: pass-through."""
+    if fc <= 0:
+        return np.array([1.0, 0.0]), np.array([1.0, 0.0])
+    if fc >= 0.5 / dt:
+        raise ConfigError(f"{name} must be below the Nyquist frequency {0.5 / dt} Hz")
+    tau = 1.0 / (2 * np.pi * fc)
+    return c2d_tf([1.0], [tau, 1.0], dt, method="zoh")
+
+
 def describe(opt: IarcOptions, cp: np.ndarray) -> dict:
     from hydraulic_ftc.control.iarc import IP_H2, IP_H3
 
@@ -108,6 +117,8 @@ def describe(opt: IarcOptions, cp: np.ndarray) -> dict:
         "h2_N": float(cp[ic.P_LAW + IP_H2]),
         "h3_m2_s": float(cp[ic.P_LAW + IP_H3]),
         "input_filter_hz": opt.settings.input_filter_hz,
+        "pressure_filter_hz": opt.settings.pressure_filter_hz,
+        "filter_reference": opt.settings.filter_reference,
         "estimate": opt.estimate,
         "force_controller": opt.force_controller.as_dict(),
         "force_c2d": opt.force_c2d,

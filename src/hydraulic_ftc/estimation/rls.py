@@ -84,7 +84,7 @@ def make_rls_state(theta0, gamma0_diag):
 
 @njit(cache=True, error_model="numpy")
 def _shifted_pd(gamma, shift, sign, L):
-    """True if sign·(Γ − shift·I) is positive definite; Cholesky into scratch ``L`` (n·n)."""
+    """True if sign·(Γ − shift·I) is positive definite; Cholesky into ``L[:n*n]``."""
     n = gamma.shape[0]
     for j in range(n):
         for i in range(j, n):
@@ -171,8 +171,7 @@ def rls_step(
     n = theta.shape[0]
     if work.shape[0] < n * n + n:
         work = np.empty(n * n + n)
-    g = work[n * n :]  # Γφ
-    L = work[: n * n]  # Cholesky scratch
+    gi = n * n  # work[:n*n]: Cholesky scratch, work[n*n:n*n+n]: Γφ
 
     eps = -y  # (7.84)-(7.86)
     for i in range(n):
@@ -190,7 +189,7 @@ def rls_step(
         s = 0.0
         for j in range(n):
             s += gamma[i, j] * phi[j]
-        g[i] = s
+        work[gi + i] = s
         q += phi[i] * s
     if not (math.isfinite(eps) and math.isfinite(q)):
         for i in range(n):
@@ -201,7 +200,7 @@ def rls_step(
 
     saturated = False
     for i in range(n):
-        r = -g[i] * eps / nrm  # (7.87)
+        r = -work[gi + i] * eps / nrm  # (7.87)
         th = theta[i]
         if (th >= theta_max[i] and r > 0.0) or (th <= theta_min[i] and r < 0.0):
             r = 0.0  # projection
@@ -225,17 +224,18 @@ def rls_step(
         flags |= FLAG_RATE_LIMITED
 
     # (7.88) with the switch of (7.91): λ_max(Γ) ≤ ρ_M  ⇔  ρ_M·I − Γ positive definite
-    if not saturated and (rho_max == np.inf or _shifted_pd(gamma, rho_max, -1.0, L)):
+    if not saturated and (rho_max == np.inf or _shifted_pd(gamma, rho_max, -1.0, work)):
         for i in range(n):
+            gin = work[gi + i] / nrm
             for j in range(i, n):
-                gij = gamma[i, j] + dt * (alpha * gamma[i, j] - g[i] * g[j] / nrm)
+                gij = gamma[i, j] + dt * (alpha * gamma[i, j] - gin * work[gi + j])
                 gamma[i, j] = gij
                 gamma[j, i] = gij
     else:
         flags |= FLAG_GAMMA_HELD
 
     # (7.90): reset when λ_min(Γ) ≤ ρ_l  ⇔  Γ − ρ_l·I not positive definite
-    if not _shifted_pd(gamma, rho_min, 1.0, L):
+    if not _shifted_pd(gamma, rho_min, 1.0, work):
         for i in range(n):
             for j in range(n):
                 gamma[i, j] = 0.0
