@@ -368,6 +368,23 @@ def test_single_step_follows_7_87_and_7_88():
     assert info[INFO_FLAGS] == 0
 
 
+@pytest.mark.parametrize("n", [1, 3, 7])
+def test_any_parameter_count_converges(n):
+    # rls_step is generic in n (1..7): white regressors are persistently exciting
+    rng = np.random.default_rng(10 + n)
+    theta_true = rng.normal(size=n)
+    theta, gamma, work, td, info = make_rls_state(np.zeros(n), np.full(n, 50.0))
+    inf = np.full(n, np.inf)
+    for _ in range(8000):
+        phi = rng.normal(size=n)
+        rls_step(
+            theta, gamma, phi, phi @ theta_true, DT, 0.1, 2.0, 1e4, 1e-6, np.full(n, 50.0),
+            -inf, inf, inf, True, work, td, info,
+        )  # fmt: skip
+    np.testing.assert_allclose(theta, theta_true, atol=1e-3)
+    np.testing.assert_array_equal(gamma, gamma.T)
+
+
 def test_projection_keeps_estimate_in_range():
     # true mass 9500 kg lies above θ_max = 9000 kg (table 8.1): θ̂1 rests on the bound
     rng = np.random.default_rng(3)

@@ -33,7 +33,18 @@ def simulate(
         str, typer.Option(help="optimisation | pulse | sine | mixed | constant, or a CSV file")
     ] = "optimisation",
     duration: Annotated[float | None, typer.Option(help="length [s] (trajectory default)")] = None,
-    controller: Annotated[str, typer.Option(help="baseline | open_loop")] = "baseline",
+    controller: Annotated[str, typer.Option(help="baseline | open_loop | iarc")] = "baseline",
+    scenario: Annotated[
+        str | None, typer.Option(help="fault scenario name or TOML (implies --controller iarc)")
+    ] = None,
+    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "table_9_2",
+    estimator: Annotated[
+        str | None, typer.Option(help="estimator preset name or TOML (default table 8.3)")
+    ] = None,
+    ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
+    load_mode: Annotated[
+        str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
+    ] = None,
     bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
     valves: Annotated[
         Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1]")
@@ -64,13 +75,29 @@ def simulate(
         inputs = None
         if supply is not None:
             inputs = {"ps": _read_supply_csv(supply)}
+        sc = None
+        iarc = None
+        if scenario is not None or controller == "iarc":
+            from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+            from hydraulic_ftc.config.scenario import load_scenario
+
+            controller = "iarc"
+            sc = load_scenario(scenario or "nominal")
+            if load_mode is not None:
+                if load_mode not in ("force_controller", "ideal"):
+                    _fail("--load-mode must be force_controller or ideal")
+                sc = sc.model_copy(update={"load_mode": load_mode})
+            iarc = iarc_options(CampaignOptions(gains=gains, estimator=estimator,
+                                                ranges=ranges))
+            if trajectory == "optimisation" and scenario is not None:
+                traj = sc.trajectory
         with Progress(
             SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
             console=err_console, transient=True,
         ) as progress:
             task = progress.add_task("preparing (first run compiles the kernel)", total=None)
             prep = prepare(b, traj, duration, controller, noise, seed, inputs,
-                           valve_profile=valves)
+                           valve_profile=valves, scenario=sc, iarc=iarc)
             progress.update(task, description=f"simulating {prep.traj.duration:.1f} s")
             t0 = time.perf_counter()
             res = run_prepared(prep)
@@ -123,6 +150,100 @@ def _read_supply_csv(path: Path):
         t.append(tv)
         ps.append(pv * 1e5)
     return (np.array(t), np.array(ps))
+
+
+@app.command()
+def campaign(
+    out: Annotated[Path, typer.Option(help="output folder")] = Path("results/campaign"),
+    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "tuned",
+    estimator: Annotated[
+        str | None, typer.Option(help="estimator preset name or TOML (default table 8.3)")
+    ] = None,
+    ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
+    load_mode: Annotated[
+        str | None, typer.Option(help="force_controller | ideal (default: the scenarios')")
+    ] = None,
+    scenarios: Annotated[
+        str | None, typer.Option(help="comma-separated scenario names (default: all)")
+    ] = None,
+    trajectories: Annotated[str, typer.Option(help="comma-separated")] = "pulse,sine",
+    workers: Annotated[int | None, typer.Option(help="processes (default: all cores)")] = None,
+    duration: Annotated[float | None, typer.Option(help="override every run's length [s]")] = None,
+    noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
+) -> None:
+    """Run nominal and every fault scenario with the IARC; write the table 11.2 report."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from hydraulic_ftc.analysis.campaign import (
+        TABLE_COLUMNS,
+        CampaignOptions,
+        run_campaign,
+        write_report,
+    )
+    from hydraulic_ftc.config.scenario import list_scenarios
+    from hydraulic_ftc.errors import ConfigError
+
+    try:
+        opt = CampaignOptions(gains=gains, estimator=estimator, ranges=ranges,
+                              load_mode=load_mode, workers=workers, noise=noise,
+                              trajectories=tuple(t.strip() for t in trajectories.split(",")),
+                              duration_s=duration)
+        if scenarios:
+            names = tuple(s.strip() for s in scenarios.split(","))
+            unknown = [n for n in names if n not in list_scenarios()]
+            if unknown:
+                raise ConfigError(f"unknown scenarios {unknown}; known: {list_scenarios()}")
+            opt.scenarios = names
+        if load_mode not in (None, "force_controller", "ideal"):
+            raise ConfigError("--load-mode must be force_controller or ideal")
+        # validate presets in this process before starting workers
+        from hydraulic_ftc.analysis.campaign import cases, iarc_options
+
+        iarc_options(opt)
+        todo = cases(opt)
+        t0 = time.perf_counter()
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as progress:
+            task = progress.add_task("campaign (first run compiles)", total=len(todo))
+
+            def tick(done, total, r):
+                progress.update(task, completed=done,
+                                description=f"{r['scenario']} / {r['trajectory']}")
+
+            results = run_campaign(opt, progress=tick)
+        wall = time.perf_counter() - t0
+        files = write_report(results, opt, out, wall)
+    except HftcError as e:
+        _fail(str(e))
+        return
+    by = {(r["scenario"], r["trajectory"]): r for r in results}
+    table = Table(title=f"RMS / max position error [mm] ({len(results)} runs, {wall:.0f} s)")
+    table.add_column("fault")
+    for t in opt.trajectories:
+        table.add_column(f"{t} ours", justify="right")
+        table.add_column(f"{t} thesis", justify="right")
+    from hydraulic_ftc.analysis.campaign import THESIS_TABLE_11_2
+
+    for key, sc, col in TABLE_COLUMNS:
+        row = [col]
+        for t in opt.trajectories:
+            r = by.get((sc, t))
+            if r is None or "error" in r:
+                row.append("failed" if r else "-")
+            else:
+                m = r["metrics"]
+                row.append(f"{m['rms_position_error_mm']:.2f} / {m['max_position_error_mm']:.2f}")
+            th = THESIS_TABLE_11_2
+            row.append(f"{th['rms'].get(t, {}).get(key, float('nan')):.2f} / "
+                       f"{th['max'].get(t, {}).get(key, float('nan')):.2f}")
+        table.add_row(*row)
+    console.print(table)
+    failed = [r for r in results if "error" in r]
+    for r in failed:
+        err_console.print(f"[yellow]run failed:[/] {r['scenario']} / {r['trajectory']}: "
+                          f"{r['error']}")
+    for name, path in files.items():
+        console.print(f"  wrote {path}")
 
 
 @app.command("show-bench")

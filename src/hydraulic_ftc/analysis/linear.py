@@ -230,6 +230,13 @@ def operating_point(
         p4, p3, xl = _initial_guess(p, sched, v0, f_l, p[ix.A4], p[ix.A3], p[ix.KQ_L])
         idx += [ix.P3, ix.P4, ix.XV_L]
         z0 += [p3, p4, -xl]  # spool > 0 feeds chamber 3; chamber 4 is fed by xv < 0
+    for k, zk in zip(idx, z0, strict=True):
+        if k in (ix.XV_T, ix.XV_L) and abs(zk) >= 1.0:
+            raise SimulationError(
+                f"v0 = {v0} m/s needs the {'test' if k == ix.XV_T else 'load'} valve more than "
+                f"fully open (turbulent estimate x_v = {zk:.2f}): beyond its capacity, no "
+                "linearisation point"
+            )
     z0 = np.array(z0) / sc[idx]
     q_ref = max(p[ix.KQ_T], p[ix.KQ_L]) * np.sqrt(ps)  # m3/s
     f_ref = max(p[ix.A1], p[ix.A3]) * ps  # N
@@ -245,7 +252,7 @@ def operating_point(
 
     def resid(z):
         st = fill(z)
-        derivative(st, st[ix.XV_T], st[ix.XV_L], sched, p, ds, q, True)
+        derivative(st, st[ix.XV_T], st[ix.XV_L], sched, p, ds, q)
         # (A.4)-(A.5) as flow balances [-], (A.3) as a force balance [-]
         r = [ds[p_idx[c]] * v0i[c] / p[ix.BETA_F] / q_ref for c in chambers]
         r.append(ds[ix.X_VEL] * p[ix.MASS] / f_ref)
@@ -306,15 +313,15 @@ def jacobian(
         sp_, sm_ = s.copy(), s.copy()
         sp_[j] += h
         sm_[j] -= h
-        derivative(sp_, u_t, u_l, sched, p, fp, q, True)
-        derivative(sm_, u_t, u_l, sched, p, fm, q, True)
+        derivative(sp_, u_t, u_l, sched, p, fp, q)
+        derivative(sm_, u_t, u_l, sched, p, fm, q)
         a_mat[:, j] = (fp - fm) / (2.0 * h)
     h = rel_step
-    derivative(s, u_t + h, u_l, sched, p, fp, q, True)
-    derivative(s, u_t - h, u_l, sched, p, fm, q, True)
+    derivative(s, u_t + h, u_l, sched, p, fp, q)
+    derivative(s, u_t - h, u_l, sched, p, fm, q)
     b_mat[:, 0] = (fp - fm) / (2.0 * h)
-    derivative(s, u_t, u_l + h, sched, p, fp, q, True)
-    derivative(s, u_t, u_l - h, sched, p, fm, q, True)
+    derivative(s, u_t, u_l + h, sched, p, fp, q)
+    derivative(s, u_t, u_l - h, sched, p, fm, q)
     b_mat[:, 1] = (fp - fm) / (2.0 * h)
     return a_mat, b_mat
 
@@ -546,7 +553,7 @@ def step_comparison(
     integrated by scipy ``solve_ivp`` (LSODA, rtol 1e-9); the linear one is the
     :func:`linearise` model via ``control.forced_response``. Returns time ``t`` [s] and,
     for ``f_test`` [N], ``v`` [m/s], ``x`` [m], the deviations ``<name>_lin`` and
-    ``<name>_nl`` from the operating point.
+    ``<name>_nl`` from the operating point (for x: from the moving x0 + v0 t).
     """
     import control
     from scipy.integrate import solve_ivp
@@ -562,7 +569,7 @@ def step_comparison(
     u_t, u_l = op.u[0] + du, op.u[1]
 
     def f(_t, y):
-        derivative(y, u_t, u_l, op.sched, op.p, ds, q, True)
+        derivative(y, u_t, u_l, op.sched, op.p, ds, q)
         return ds.copy()
 
     atol = np.array([1e-10, 1e-10, 1e-2, 1e-2, 1e-2, 1e-2, 1e-10, 1e-8, 1e-10, 1e-8])
@@ -574,7 +581,8 @@ def step_comparison(
     y0_ft = test_force(op.s, op.p)
     out["f_test_nl"] = np.array([test_force(sol.y[:, k], op.p) for k in range(n)]) - y0_ft
     out["v_nl"] = sol.y[ix.X_VEL] - op.s[ix.X_VEL]
-    out["x_nl"] = sol.y[ix.X_POS] - op.s[ix.X_POS]
+    # the operating point moves: x0 + v0 t is the reference the deviation is taken from
+    out["x_nl"] = sol.y[ix.X_POS] - (op.s[ix.X_POS] + op.s[ix.X_VEL] * t)
     yl = np.atleast_2d(lin.outputs)
     for name in ("f_test", "v", "x"):
         out[f"{name}_lin"] = yl[sys.output_labels.index(name)]

@@ -191,7 +191,8 @@ def fig_open_loop(path, ctrls, plants, omega):
     ax[2].set_xlabel("frequency [rad/s]")
     for a in ax:
         a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
+    ax[0].legend(fontsize=8)
+    ax[2].legend(fontsize=8)
     ax[0].set_title("Open loop with the force controller, 7 points, continuous (figs B.3, B.5)")
     return _save(fig, path)
 
@@ -235,7 +236,7 @@ def fig_step(path, ctrls, plants, sampling, t_end=0.15):
         for i, p in enumerate(plants):
             r = control.step_response(control.feedback(fc.open_loop(c, p), 1), T=tc)
             a.plot(1e3 * r.time, np.squeeze(r.outputs), color=f"C{i}", lw=0.8,
-                   label=f"x = {1e3 * p.x:+.0f} mm" if True else None)
+                   label=f"x = {1e3 * p.x:+.0f} mm")
             r = control.step_response(control.feedback(fc.open_loop(c, p, samp), 1), T=td)
             a.step(1e3 * r.time, np.squeeze(r.outputs), where="post", color=f"C{i}", ls="--",
                    lw=0.8)
@@ -378,6 +379,8 @@ def analyse(bench: Bench) -> tuple[dict, dict]:
         }
     s["velocity_feedforward_gain_1_per_m_s"] = fc.velocity_feedforward_gain(bench, V_OP)
     s["e2_check"] = fc.e2_check()
+    ok = {m: r for m, r in s["e2_check"].items() if "max_abs_mismatch" in r}
+    s["e2_best_method"] = min(ok, key=lambda m: ok[m]["max_abs_mismatch"]) if ok else None
     s["thesis_claims"] = THESIS_CLAIMS
     data.update(sys_t=sys_t, bode=bode, w_hyd=w_hyd, curves=curves, eig=eig, omega=omega, cmp=cmp, plants=plants,
                 k_slow=k_slow, ctrls=ctrls, samp=samp)

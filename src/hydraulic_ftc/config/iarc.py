@@ -36,6 +36,10 @@ class Gains(_Strict):
     k_scale_1_m: float = Field(gt=0, description="z2 weight k_scale [1/m] (7.118)")
     eps2: float = Field(gt=0, description="epsilon_2 [N m/s] (7.21)")
     eps3: float = Field(gt=0, description="epsilon_3 [N m2/s] (7.53)")
+    pressure_filter_hz: float | None = Field(
+        default=None, ge=0, description="tuned pressure input filter [Hz] (None: as x, v)"
+    )
+    source: str = ""
 
 
 class Bounds(_Strict):

@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-from hydraulic_ftc.dsp import iir_step, pad_ba
+from hydraulic_ftc.dsp import c2d_tf, iir_step, pad_ba
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.physics.rig import friction_force
 
@@ -393,30 +393,27 @@ def closed_loop_bandwidth(t_sys, dbdrop: float = -3.0) -> float:
 
     Continuous: ``control.bandwidth``. Discrete: the same definition evaluated at
     z = exp(j w dt) (python-control 0.10.2's ``bandwidth`` evaluates a discrete system at
-    z = j w, which is not its frequency response). Returns the Nyquist frequency if the
-    response never drops by ``dbdrop`` below it.
+    z = j w, which is not its frequency response), on a 4000-point grid up to Nyquist.
+    Returns the Nyquist frequency if the response never drops by ``dbdrop`` below DC.
     """
     import control
-    from scipy.optimize import brentq
 
     if t_sys.isctime():
         return float(control.bandwidth(t_sys, dbdrop))
     dt = t_sys.dt
     dc = abs(complex(np.squeeze(t_sys.dcgain())))
     lim = dc * 10 ** (dbdrop / 20)
-    w = np.logspace(-1, np.log10(np.pi / dt), 2000)
-
-    def mag(om):
-        return abs(complex(np.squeeze(t_sys(np.exp(1j * om * dt))))) - lim
-
-    m = np.array([mag(om) for om in w])
+    w = np.logspace(-1, np.log10(0.9999 * np.pi / dt), 4000)
+    m = np.abs(np.squeeze(control.frequency_response(t_sys, w).complex)) - lim
     below = np.nonzero(m < 0)[0]
     if len(below) == 0:
         return float(np.pi / dt)
     i = below[0]
     if i == 0:
         return float(w[0])
-    return float(brentq(mag, w[i - 1], w[i]))
+    # linear interpolation in log(w) between the bracketing grid points (0.2 % spacing)
+    f = m[i - 1] / (m[i - 1] - m[i])
+    return float(np.exp(np.log(w[i - 1]) + f * (np.log(w[i]) - np.log(w[i - 1]))))
 
 
 def loop_metrics(controller, plant, sampling: Sampling | None = None,
@@ -427,7 +424,7 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
     overshoot [%], 10-90 % rise and 2 % settling time [s] of its unit step
     (``control.step_info``), gain margin [dB] / phase margin [deg] with their frequencies and
     the sensitivity peak Ms [-] (``control.stability_margins`` of ``control.frd(L, grid)``,
-    grid 1 rad/s .. 1e5 rad/s or Nyquist, 5000 points), and ``stable`` (closed-loop poles).
+    grid 1 rad/s .. 1e5 rad/s or Nyquist, 2000 points), and ``stable`` (closed-loop poles).
     """
     import control
 
@@ -439,7 +436,7 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
     # margins of the frequency response on a dense grid (python-control's FRD method): its
     # default grid/polynomial paths misplace Ms of these sampled high-order loops
     w_hi = 1e5 if sampling is None else 0.999 * np.pi / sampling.dt
-    frd = control.frd(lp, np.logspace(0.0, np.log10(w_hi), 5000))
+    frd = control.frd(lp, np.logspace(0.0, np.log10(w_hi), 2000))
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         gm, pm, sm, wpc, wgc, wms = control.stability_margins(frd)
@@ -583,9 +580,12 @@ def design(
 
     def score(zz):
         kp, ki, kd, tau = unpack(zz)
+        num, den = (kd, kp, ki), (tau * tau, 2 * tau, 1.0, 0.0)
         with np.errstate(all="ignore"):
-            b, a = discretise(((kd, kp, ki), (tau * tau, 2 * tau, 1.0, 0.0)), dt,
-                              sampling.method)
+            if sampling.method in ("tustin", "bilinear"):  # scipy's direct bilinear map
+                b, a = pad_ba(*signal.bilinear(num, den, fs=1.0 / dt))
+            else:
+                b, a = c2d_tf(num, den, dt, sampling.method)
         if not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
             return 1e6
         cz = np.polyval(b, zw) / np.polyval(a, zw)

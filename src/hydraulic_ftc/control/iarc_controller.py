@@ -23,8 +23,17 @@ from numba import njit
 
 from hydraulic_ftc.control import iarc_estimator as est
 from hydraulic_ftc.control.force import force_step, reference_force
-from hydraulic_ftc.control.iarc import LO_ALPHA2, LO_DALPHA2C, LO_QL, LO_Z1, LO_Z2, LO_Z3, N_IP
-from hydraulic_ftc.control.iarc import N_LO, iarc_law
+from hydraulic_ftc.control.iarc import (
+    LO_ALPHA2,
+    LO_DALPHA2C,
+    LO_QL,
+    LO_Z1,
+    LO_Z2,
+    LO_Z3,
+    N_IP,
+    N_LO,
+    iarc_law,
+)
 from hydraulic_ftc.dsp import iir_step
 from hydraulic_ftc.physics import indices as ix
 

@@ -38,10 +38,14 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
     return IarcSettings(gains=g, bounds=b, design=d,
                         coulomb_velocity_mm_s=coulomb_velocity_mm_s,
                         input_filter_hz=input_filter_hz,
-                        pressure_filter_hz=(input_filter_hz if pressure_filter_hz is None
-                                            else pressure_filter_hz),
+                        pressure_filter_hz=_pick(pressure_filter_hz, g.pressure_filter_hz,
+                                                 input_filter_hz),
                         filter_reference=filter_reference,
                         pressure_drop_min_bar=pressure_drop_min_bar)
+
+
+def _pick(*values):
+    return next(v for v in values if v is not None)
 
 
 @functools.lru_cache(maxsize=16)

@@ -19,7 +19,8 @@ Euler-discretised at ``dt``:
 θ6 ~ 1e-5) apart. The eigenvalue tests are exact comparisons done by Cholesky
 factorisation: λ_max(Γ) < ρ_M ⇔ ρ_M·I − Γ is positive definite, λ_min(Γ) > ρ_l ⇔
 Γ − ρ_l·I is positive definite. That needs no eigen-solver, no allocation and about n³/6
-flops, and it also catches a Γ that lost definiteness (λ_min ≤ 0 ⇒ reset).
+flops, and it also catches a Γ that lost definiteness (λ_min ≤ 0 ⇒ reset). A Gershgorin
+bound is tried first and skips the factorisation when it already decides the comparison.
 
 ``update=False`` (excitation gating, ch. 11.3.1: no update while velocity and/or
 acceleration are zero) holds θ̂ and Γ; ε is still returned.
@@ -100,6 +101,22 @@ def _shifted_pd(gamma, shift, sign, L):
             else:
                 L[i * n + j] = s / L[j * n + j]
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def _gershgorin(gamma):
+    """Lower and upper Gershgorin bounds on the eigenvalues of the symmetric Γ."""
+    n = gamma.shape[0]
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            if j != i:
+                r += abs(gamma[i, j])
+        lo = min(lo, gamma[i, i] - r)
+        hi = max(hi, gamma[i, i] + r)
+    return lo, hi
 
 
 @njit(cache=True, error_model="numpy")
@@ -196,11 +213,12 @@ def rls_step(
             theta_dot[i] = 0.0
         info[INFO_FLAGS] = FLAG_GATED | FLAG_NONFINITE
         return eps
-    nrm = 1.0 + nu * q  # (7.87)
+    inv_nrm = 1.0 / (1.0 + nu * q)  # 1/n, (7.87)
+    inv_dt = 1.0 / dt
 
     saturated = False
     for i in range(n):
-        r = -work[gi + i] * eps / nrm  # (7.87)
+        r = -work[gi + i] * eps * inv_nrm  # (7.87)
         th = theta[i]
         if (th >= theta_max[i] and r > 0.0) or (th <= theta_min[i] and r < 0.0):
             r = 0.0  # projection
@@ -218,15 +236,18 @@ def rls_step(
         elif new < theta_min[i]:
             new = theta_min[i]
             flags |= FLAG_PROJECTED
-        theta_dot[i] = (new - th) / dt
+        theta_dot[i] = (new - th) * inv_dt
         theta[i] = new
     if saturated:
         flags |= FLAG_RATE_LIMITED
 
-    # (7.88) with the switch of (7.91): λ_max(Γ) ≤ ρ_M  ⇔  ρ_M·I − Γ positive definite
-    if not saturated and (rho_max == np.inf or _shifted_pd(gamma, rho_max, -1.0, work)):
+    # (7.88) with the switch of (7.91): λ_max(Γ) ≤ ρ_M  ⇔  ρ_M·I − Γ positive definite;
+    # the Gershgorin bound settles the common case without the factorisation
+    if not saturated and (
+        _gershgorin(gamma)[1] < rho_max or _shifted_pd(gamma, rho_max, -1.0, work)
+    ):
         for i in range(n):
-            gin = work[gi + i] / nrm
+            gin = work[gi + i] * inv_nrm
             for j in range(i, n):
                 gij = gamma[i, j] + dt * (alpha * gamma[i, j] - gin * work[gi + j])
                 gamma[i, j] = gij
@@ -235,7 +256,7 @@ def rls_step(
         flags |= FLAG_GAMMA_HELD
 
     # (7.90): reset when λ_min(Γ) ≤ ρ_l  ⇔  Γ − ρ_l·I not positive definite
-    if not _shifted_pd(gamma, rho_min, 1.0, work):
+    if not (_gershgorin(gamma)[0] > rho_min or _shifted_pd(gamma, rho_min, 1.0, work)):
         for i in range(n):
             for j in range(n):
                 gamma[i, j] = 0.0

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from hydraulic_ftc.physics import indices as ix
@@ -51,6 +52,21 @@ def effective_bulk_modulus(p_abs, eps0, beta_f, cad, p_atm):
 # Above this absolute pressure the cavitation air floor changes beta_eff by < 1e-4
 # (1e-6 floor: 9.5e-5 at 10 bar abs), so it is skipped there to save the power function.
 P_FLOOR_SKIP = 10e5
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def chamber_bulk_modulus(p_gauge, eps0, p):
+    """beta_eff of a chamber at gauge pressure ``p_gauge`` as the model uses it."""
+    return _beta(p_gauge, eps0, p)
+
+
+@njit(cache=True, error_model="numpy")
+def chamber_bulk_modulus_array(p_gauge, eps0, p):
+    """:func:`chamber_bulk_modulus` over arrays of pressures and air ratios."""
+    out = np.empty(p_gauge.shape[0])
+    for i in range(p_gauge.shape[0]):
+        out[i] = _beta(p_gauge[i], eps0[i], p)
+    return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")

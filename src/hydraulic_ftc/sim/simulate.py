@@ -198,7 +198,8 @@ def prepare(
     if scenario is not None:
         if not isinstance(trajectory, tr.Trajectory) and trajectory == "optimisation":
             trajectory = scenario.trajectory  # the scenario's unless one was asked for
-        duration = scenario.duration_s if duration is None else duration
+        if duration is None and not isinstance(trajectory, tr.Trajectory):
+            duration = scenario.duration_s
         seed = scenario.seed if seed == 0 else seed
     if controller not in CONTROLLER_IDS:
         raise ConfigError(

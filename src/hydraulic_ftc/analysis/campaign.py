@@ -1,0 +1,559 @@
+"""The simulation campaign of ch. 11.3 / table 11.2, run in parallel, with its report.
+
+Every case is one scenario on one trajectory with the IARC, sensor noise, the 15 Hz input
+filters of ch. 11.2 and the load-cylinder force controller (or the ideal load). Workers
+return metrics and a decimated copy of the signals the report plots, never the full series.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hydraulic_ftc.config.iarc import THETA_NAMES, THETA_UNITS
+
+# table 11.2 of the thesis: RMS and max position error [mm]
+THESIS_TABLE_11_2 = {
+    "rms": {
+        "pulse": {"nominal": 0.73, "mass": 0.79, "viscous": 1.49, "coulomb": 2.04,
+                  "air": 0.73, "leakage": 3.58},
+        "sine": {"nominal": 0.70, "mass": 0.82, "viscous": 0.77, "coulomb": 3.84,
+                 "air": 0.70, "leakage": 1.36},
+    },
+    "max": {
+        "pulse": {"nominal": 1.90, "mass": 2.29, "viscous": 3.31, "coulomb": 9.45,
+                  "air": 1.90, "leakage": 12.83},
+        "sine": {"nominal": 1.96, "mass": 2.01, "viscous": 1.96, "coulomb": 17.38,
+                 "air": 1.96, "leakage": 3.19},
+    },
+}
+# which scenario stands for which column of table 11.2
+TABLE_COLUMNS = (
+    ("nominal", "nominal", "Nominal"),
+    ("mass", "mass_step", "M_eq"),
+    ("viscous", "viscous_ramp", "B"),
+    ("coulomb", "coulomb_steps", "F_c"),
+    ("air", "air_ratio", "beta^-1"),
+    ("leakage", "leakage", "Leakage"),
+)
+EXTRA_SCENARIOS = ("mass_ramp", "viscous_step", "no_mass_emulation", "supply_drop")
+TRAJECTORIES = ("pulse", "sine")
+# parameter -> scenario signals whose changes are its fault events
+EVENT_SIGNALS = {
+    0: ("emulated_mass_kg",),
+    1: ("emulated_viscous_ns_m",),
+    2: ("emulated_coulomb_n",),
+    4: ("air_ratio",),
+    5: ("internal_leak_mm2", "external_leak_1_mm2"),
+    6: ("internal_leak_mm2", "external_leak_2_mm2"),
+}
+DECIMATE = 20  # 1 kHz -> 50 Hz for the plotted signals
+TRUTH_SMOOTH_S = 1.0  # flow/bulk truths vary with every stroke; compared as 1 s means
+CONVERGE_BAND = 0.05  # "to within 5 % of the change"
+CONVERGE_HOLD_S = 2.0
+
+
+@dataclass
+class CampaignOptions:
+    gains: str = "table_9_2"
+    estimator: str | None = None  # None: table 8.3 preset
+    ranges: str = "table_9_1"
+    load_mode: str | None = None  # None: the scenario's own (force controller)
+    input_filter_hz: float = 15.0
+    pressure_filter_hz: float | None = None
+    noise: bool = True
+    workers: int | None = None
+    scenarios: tuple[str, ...] = field(
+        default_factory=lambda: tuple(s for _, s, _ in TABLE_COLUMNS) + EXTRA_SCENARIOS)
+    trajectories: tuple[str, ...] = TRAJECTORIES
+    optimisation_nominal: bool = True
+    duration_s: float | None = None  # None: each scenario's own
+
+
+def cases(opt: CampaignOptions) -> list[tuple[str, str]]:
+    out = [(s, t) for s in opt.scenarios for t in opt.trajectories]
+    if opt.optimisation_nominal and "nominal" in opt.scenarios:
+        out.append(("nominal", "optimisation"))
+    return out
+
+
+def iarc_options(opt: CampaignOptions):
+    from hydraulic_ftc.config.estimator import load_estimator
+    from hydraulic_ftc.control.setup import IarcOptions, iarc_settings
+
+    settings = iarc_settings(gains=opt.gains, ranges=opt.ranges,
+                             input_filter_hz=opt.input_filter_hz,
+                             pressure_filter_hz=opt.pressure_filter_hz)
+    est = None if opt.estimator is None else load_estimator(_preset(opt.estimator))
+    return IarcOptions(settings=settings, estimator=est)
+
+
+def _preset(name: str) -> str:
+    from hydraulic_ftc.config.iarc import PRESET_DIR
+
+    p = Path(name)
+    if p.suffix == ".toml" or p.exists():
+        return str(p)
+    return str(PRESET_DIR / f"estimator_{name}.toml")
+
+
+# ------------------------------------------------------------------------------------------
+# truths and metrics (pure functions of a result)
+# ------------------------------------------------------------------------------------------
+
+
+def moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average over n samples (edges: shorter windows)."""
+    if n <= 1:
+        return x.copy()
+    c = np.cumsum(np.concatenate([[0.0], x]))
+    idx = np.arange(len(x))
+    lo = np.clip(idx - n // 2, 0, len(x))
+    hi = np.clip(idx + n // 2 + 1, 0, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def true_parameters(res, scenario) -> np.ndarray:
+    """theta_1..7 of the plant over time (SI), as the estimator defines them (7.1)-(7.3).
+
+    theta1-3: the bench's own mass and friction plus the emulated ones (what the load
+    cylinder is asked to add); theta4: 0; theta5: mean 1/beta_eff of chambers 1 and 2
+    at their pressures (5.12)-(5.15); theta6 = Q_LeakInt + Q_LeakExt1 - valve leakage into
+    chamber 1; theta7 = Q_LeakInt - Q_LeakExt2 + valve leakage into chamber 2.
+    """
+    from hydraulic_ftc.config import plant_params
+    from hydraulic_ftc.physics import indices as ix
+    from hydraulic_ftc.physics.rig import chamber_bulk_modulus_array
+
+    b = res.bench
+    p = plant_params(b)
+    t = res["t"]
+    sig = scenario.sampled(t)
+    th = np.zeros((len(t), 7))
+    th[:, 0] = p[ix.MASS] + sig["emulated_mass_kg"]
+    th[:, 1] = p[ix.B_VISC] + sig["emulated_viscous_ns_m"]
+    th[:, 2] = p[ix.F_COUL] + sig["emulated_coulomb_n"]
+    eps = sig["air_ratio"]
+    th[:, 4] = 0.5 * (1.0 / chamber_bulk_modulus_array(res["p1"], eps, p)
+                      + 1.0 / chamber_bulk_modulus_array(res["p2"], eps, p))
+    k = p[ix.KLEAK_T]
+    qv1 = k * (res["ps"] + res["pt"] - 2 * res["p1"])
+    qv2 = k * (res["ps"] + res["pt"] - 2 * res["p2"])
+    th[:, 5] = res["q_leak_int"] + res["q_leak_ext1"] - qv1
+    th[:, 6] = res["q_leak_int"] - res["q_leak_ext2"] + qv2
+    return th
+
+
+def fault_events(t: np.ndarray, scenario, i: int) -> list[tuple[float, float]]:
+    """(start, end) times of the changes of the signals behind parameter i."""
+    names = EVENT_SIGNALS.get(i, ())
+    sig = scenario.sampled(t)
+    changing = np.zeros(len(t), dtype=bool)
+    for n in names:
+        d = np.abs(np.diff(sig[n], prepend=sig[n][0]))
+        changing |= d > 1e-12 * (1 + np.max(np.abs(sig[n])))
+    events = []
+    k = 0
+    while k < len(t):
+        if changing[k]:
+            j = k
+            while j + 1 < len(t) and changing[j + 1]:
+                j += 1
+            events.append((float(t[k]), float(t[j])))
+            k = j + 1
+        else:
+            k += 1
+    return events
+
+
+def reconvergence(t, est, truth, events, initial: bool) -> list[dict]:
+    """Time after each event until the estimate stays within 5 % of the change.
+
+    The estimate must stay inside the band for 2 s (or up to the next event / the end).
+    ``initial`` adds the convergence from theta_hat(0) at t = 0.
+    """
+    out = []
+    evs = ([(0.0, 0.0)] if initial else []) + list(events)
+    dt = t[1] - t[0]
+    for n, (t0, t1) in enumerate(evs):
+        k1 = int(round(t1 / dt))
+        nxt = int(round(evs[n + 1][0] / dt)) if n + 1 < len(evs) else len(t)
+        before = est[0] if (initial and n == 0) else truth[max(int(round(t0 / dt)) - 1, 0)]
+        after = truth[min(nxt - 1, len(t) - 1)]
+        change = after - before
+        rec = {"start_s": t0, "end_s": t1, "change": float(change), "time_s": None}
+        if abs(change) < 1e-30:
+            out.append(rec)
+            continue
+        band = CONVERGE_BAND * abs(change)
+        inside = np.abs(est[k1:nxt] - truth[k1:nxt]) <= band
+        hold = int(round(CONVERGE_HOLD_S / dt))
+        # first index from which the estimate stays inside for `hold` samples (or to nxt)
+        bad = np.flatnonzero(~inside)
+        found = None
+        cand = 0
+        for b in bad:
+            if b - cand >= hold:
+                break
+            cand = b + 1
+        if cand < len(inside) and (len(inside) - cand >= min(hold, len(inside))
+                                   or cand == len(inside) - 1):
+            seg = inside[cand:cand + hold]
+            if len(seg) and seg.all():
+                found = cand
+        if found is not None:
+            rec["time_s"] = float(t[k1 + found] - t1)
+        out.append(rec)
+    return out
+
+
+def case_metrics(res, scenario) -> dict:
+    """Position errors [mm] (true, measured, controller-filtered), estimates, re-convergence."""
+    from hydraulic_ftc.analysis.metrics import rms
+
+    e = res["x_ref"] - res["x"]
+    em = res["x_ref"] - res["x_meas"]
+    ef = res["x_ref_filt"] - res["x_filt"]
+    t = res["t"]
+    truth = true_parameters(res, scenario)
+    n_s = int(round(TRUTH_SMOOTH_S / (t[1] - t[0])))
+    est = np.column_stack([res[f"theta{i + 1}_hat"] for i in range(7)])
+    conv = {}
+    for i in EVENT_SIGNALS:
+        tr_i = truth[:, i] if i < 3 else moving_mean(truth[:, i], n_s)
+        conv[THETA_NAMES[i]] = reconvergence(t, est[:, i], tr_i,
+                                             fault_events(t, scenario, i),
+                                             initial=scenario.name == "nominal")
+    return {
+        "rms_position_error_mm": 1e3 * rms(e),
+        "max_position_error_mm": 1e3 * float(np.max(np.abs(e))),
+        "rms_measured_position_error_mm": 1e3 * rms(em),
+        "rms_filtered_position_error_mm": 1e3 * rms(ef),
+        "max_filtered_position_error_mm": 1e3 * float(np.max(np.abs(ef))),
+        "max_abs_valve_command_test": float(np.max(np.abs(res["u_t"]))),
+        "estimator_active_fraction": float(np.mean(res["estimator_active"])),
+        "final_estimates": {THETA_NAMES[i]: float(est[-1, i]) for i in range(7)},
+        "final_truth": {THETA_NAMES[i]: float(moving_mean(truth[:, i], n_s)[-1])
+                        for i in range(7)},
+        "reconvergence": conv,
+    }
+
+
+def _decimated(res, scenario) -> dict:
+    truth = true_parameters(res, scenario)
+    n_s = int(round(TRUTH_SMOOTH_S / (res["t"][1] - res["t"][0])))
+    sl = slice(None, None, DECIMATE)
+    out = {c: res[c][sl].copy() for c in ("t", "x_ref", "x", "x_meas", "x_filt", "x_ref_filt",
+                                          "u_t", "u_l", "f_ref_load", "estimator_active")}
+    for i in range(7):
+        out[f"theta{i + 1}_hat"] = res[f"theta{i + 1}_hat"][sl].copy()
+        out[f"theta{i + 1}_true"] = truth[sl, i].copy()
+        out[f"theta{i + 1}_true_mean"] = moving_mean(truth[:, i], n_s)[sl]
+    from hydraulic_ftc.config import plant_params
+    from hydraulic_ftc.physics import indices as ix
+
+    p = plant_params(res.bench)
+    out["f_load"] = (res["p3"] * p[ix.A3] - res["p4"] * p[ix.A4])[sl]
+    return out
+
+
+def run_case(args) -> dict:
+    """Worker: one scenario on one trajectory. Returns metrics and decimated signals."""
+    scenario_name, trajectory, opt = args
+    import hydraulic_ftc as hf
+    from hydraulic_ftc.config.scenario import load_scenario
+
+    sc = load_scenario(scenario_name)
+    if opt.load_mode is not None:
+        sc = sc.model_copy(update={"load_mode": opt.load_mode})
+    t0 = time.perf_counter()
+    try:
+        res = hf.simulate(trajectory=trajectory, duration=opt.duration_s, controller="iarc",
+                          scenario=sc, iarc=iarc_options(opt), noise=opt.noise)
+    except hf.SimulationError as e:
+        return {"scenario": scenario_name, "trajectory": trajectory, "error": str(e)}
+    wall = time.perf_counter() - t0
+    return {
+        "scenario": scenario_name,
+        "trajectory": trajectory,
+        "description": sc.description,
+        "thesis_reference": sc.thesis_reference,
+        "load_mode": sc.load_mode,
+        "wall_s": wall,
+        "metrics": case_metrics(res, sc),
+        "series": _decimated(res, sc),
+        "iarc": res.meta.get("iarc", {}),
+    }
+
+
+def run_campaign(opt: CampaignOptions, progress=None) -> list[dict]:
+    """All cases in parallel (local processes); ``progress(done, total, case)`` per case."""
+    todo = cases(opt)
+    workers = opt.workers or os.cpu_count() or 1
+    results = []
+    if workers == 1:
+        for c in todo:
+            results.append(run_case((*c, opt)))
+            if progress:
+                progress(len(results), len(todo), results[-1])
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            futs = [ex.submit(run_case, (*c, opt)) for c in todo]
+            for f in as_completed(futs):
+                results.append(f.result())
+                if progress:
+                    progress(len(results), len(todo), results[-1])
+    order = {c: i for i, c in enumerate(todo)}
+    results.sort(key=lambda r: order[(r["scenario"], r["trajectory"])])
+    return results
+
+
+# ------------------------------------------------------------------------------------------
+# report
+# ------------------------------------------------------------------------------------------
+
+
+def _fmt(v, nd=2):
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def write_report(results: list[dict], opt: CampaignOptions, outdir: str | Path,
+                 wall_s: float) -> dict[str, Path]:
+    """campaign.json, report.md, report.html and figures/ into ``outdir`` (atomically)."""
+    import markdown
+
+    from hydraulic_ftc.analysis import campaign_plots as cplots
+
+    outdir = Path(outdir)
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-campaign-", dir=outdir.parent))
+    try:
+        figs = tmp / "figures"
+        figs.mkdir()
+        by = {(r["scenario"], r["trajectory"]): r for r in results}
+        ok = [r for r in results if "error" not in r]
+        fig_files = {}
+        for r in ok:
+            key = f"{r['scenario']}_{r['trajectory']}"
+            nom = by.get(("nominal", r["trajectory"]))
+            fig_files[key] = {
+                "estimates": cplots.plot_estimates(r, figs / f"{key}_estimates.png"),
+                "error": cplots.plot_error(r, nom if nom and "error" not in nom else None,
+                                           figs / f"{key}_error.png"),
+            }
+        summary_fig = cplots.plot_table(ok, THESIS_TABLE_11_2, TABLE_COLUMNS,
+                                        figs / "table_11_2.png")
+        doc = _campaign_json(results, opt, wall_s)
+        (tmp / "campaign.json").write_text(json.dumps(doc, indent=2))
+        md = _markdown(results, opt, doc, fig_files, summary_fig, wall_s)
+        (tmp / "report.md").write_text(md)
+        html_body = markdown.markdown(md, extensions=["tables"])
+        (tmp / "report.html").write_text(
+            "<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc campaign"
+            "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
+            "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
+            "text-align:right}img{max-width:100%}</style></head><body>"
+            + html_body + "</body></html>")
+        if outdir.exists():
+            shutil.rmtree(outdir)
+        tmp.rename(outdir)
+        return {"report": outdir / "report.md", "html": outdir / "report.html",
+                "json": outdir / "campaign.json"}
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _campaign_json(results, opt, wall_s) -> dict:
+    cases_out = []
+    for r in results:
+        if "error" in r:
+            cases_out.append({k: r[k] for k in ("scenario", "trajectory", "error")})
+            continue
+        m = r["metrics"]
+        cases_out.append({
+            "scenario": r["scenario"],
+            "trajectory": r["trajectory"],
+            "load_mode": r["load_mode"],
+            "rms_position_error_mm": m["rms_position_error_mm"],
+            "max_position_error_mm": m["max_position_error_mm"],
+            "rms_filtered_position_error_mm": m["rms_filtered_position_error_mm"],
+            "rms_measured_position_error_mm": m["rms_measured_position_error_mm"],
+            "reconvergence_s": {
+                p: [e["time_s"] for e in ev] for p, ev in m["reconvergence"].items() if ev
+            },
+            "reconvergence_events": m["reconvergence"],
+            "final_estimates": m["final_estimates"],
+            "final_truth": m["final_truth"],
+            "estimator_active_fraction": m["estimator_active_fraction"],
+            "wall_s": r["wall_s"],
+        })
+    first = next((r for r in results if "error" not in r), {})
+    return {
+        "options": {k: (list(v) if isinstance(v, tuple) else v)
+                    for k, v in opt.__dict__.items()},
+        "iarc": first.get("iarc", {}),
+        "wall_s": wall_s,
+        "thesis_table_11_2": THESIS_TABLE_11_2,
+        "cases": cases_out,
+    }
+
+
+def _markdown(results, opt, doc, fig_files, summary_fig, wall_s) -> str:
+    by = {(r["scenario"], r["trajectory"]): r for r in results}
+    iarc = doc["iarc"]
+    L = ["# IARC fault campaign (thesis ch. 11.3, table 11.2)", ""]
+    L.append(f"{len(results)} runs in {wall_s:.1f} s wall. Every number below was measured "
+             "in these runs.")
+    L.append("")
+    L.append("## Set-up")
+    L.append("")
+    g = iarc.get("gains", {})
+    L.append(f"- gains `{opt.gains}`: k1 = {g.get('k1_1_s')} 1/s, k2 = {g.get('k2_ns_m')} Ns/m, "
+             f"k3 = {g.get('k3_m2_sn')} m2/(s N), k_scale = {g.get('k_scale_1_m')} 1/m, "
+             f"eps2 = {g.get('eps2')}, eps3 = {g.get('eps3')}; ranges `{opt.ranges}`; "
+             f"h2 = {_fmt(iarc.get('h2_N'), 0)} N, h3 = {iarc.get('h3_m2_s', 0):.3g} m2/s "
+             "computed from the ranges (7.24), (7.55)")
+    L.append(f"- estimator preset `{opt.estimator or 'table_8_3'}`; sensor noise "
+             f"{'on' if opt.noise else 'off'}; IARC input filters {iarc.get('input_filter_hz')} Hz "
+             f"(x, v) / {iarc.get('pressure_filter_hz')} Hz (pressures), reference through the "
+             f"same filter: {iarc.get('filter_reference')}")
+    lm = {r.get("load_mode") for r in results if "error" not in r}
+    L.append(f"- load: {', '.join(sorted(lm))} (force controller = PI-lead (E.1), "
+             f"discretised {iarc.get('force_c2d')}, velocity feed-forward "
+             f"{_fmt(iarc.get('load_feedforward_gain'), 3)} 1/(m/s))")
+    L.append("")
+    L.append("## Table 11.2 analogue: position error [mm]")
+    L.append("")
+    L.append("`true` = reference minus the true rod position; `seen` = filtered reference minus "
+             "the filtered position the controller works on (ch. 12 reported that kind); "
+             "`thesis` = table 11.2.")
+    L.append("")
+    for kind, title in (("rms", "RMS"), ("max", "max |e|")):
+        L.append(f"**{title}**")
+        L.append("")
+        L.append("| trajectory | " + " | ".join(
+            f"{c} true | {c} seen | {c} thesis" for _, _, c in TABLE_COLUMNS) + " |")
+        L.append("|---" * (1 + 3 * len(TABLE_COLUMNS)) + "|")
+        for traj in opt.trajectories:
+            cells = []
+            for key, sc, _ in TABLE_COLUMNS:
+                r = by.get((sc, traj))
+                if r is None or "error" in r:
+                    cells += ["failed" if r else "—", "—",
+                              _fmt(THESIS_TABLE_11_2[kind][traj][key])]
+                    continue
+                m = r["metrics"]
+                if kind == "rms":
+                    cells += [_fmt(m["rms_position_error_mm"]),
+                              _fmt(m["rms_filtered_position_error_mm"])]
+                else:
+                    cells += [_fmt(m["max_position_error_mm"]),
+                              _fmt(m["max_filtered_position_error_mm"])]
+                cells.append(_fmt(THESIS_TABLE_11_2[kind][traj][key]))
+            L.append(f"| {traj} | " + " | ".join(cells) + " |")
+        L.append("")
+    L.append(f"![table 11.2]({summary_fig.relative_to(summary_fig.parent.parent)})")
+    L.append("")
+    L.append("### Against the thesis")
+    L.append("")
+    for traj in opt.trajectories:
+        for key, sc, col in TABLE_COLUMNS:
+            r = by.get((sc, traj))
+            th = THESIS_TABLE_11_2["rms"][traj][key]
+            if r is None or "error" in r:
+                if r is not None:
+                    L.append(f"- {col}, {traj}: the run failed: {r['error']}")
+                continue
+            ours = r["metrics"]["rms_position_error_mm"]
+            verdict = "better than" if ours < th else "worse than"
+            L.append(f"- {col}, {traj}: RMS {ours:.2f} mm, {verdict} the thesis's {th:.2f} mm "
+                     f"({100 * (ours - th) / th:+.0f} %).")
+    L.append("")
+    L.append("## All runs")
+    L.append("")
+    L.append("| scenario | trajectory | RMS true | max true | RMS seen | RMS measured | "
+             "max valve | estimator active | wall [s] |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        if "error" in r:
+            L.append(f"| {r['scenario']} | {r['trajectory']} | failed: {r['error']} |||||||")
+            continue
+        m = r["metrics"]
+        L.append(f"| {r['scenario']} | {r['trajectory']} | {_fmt(m['rms_position_error_mm'])} | "
+                 f"{_fmt(m['max_position_error_mm'])} | "
+                 f"{_fmt(m['rms_filtered_position_error_mm'])} | "
+                 f"{_fmt(m['rms_measured_position_error_mm'])} | "
+                 f"{_fmt(m['max_abs_valve_command_test'])} | "
+                 f"{100 * m['estimator_active_fraction']:.0f} % | {r['wall_s']:.2f} |")
+    L.append("")
+    L.append("## Re-convergence of the estimates")
+    L.append("")
+    L.append("Time from the end of each change of a parameter until its estimate stays within "
+             f"{100 * CONVERGE_BAND:.0f} % of the change for {CONVERGE_HOLD_S:.0f} s (or up to "
+             "the next change). Flow and bulk-modulus truths are 1 s means (they vary with "
+             "every stroke). `no` = not reached before the next change or the end.")
+    L.append("")
+    L.append("| scenario | trajectory | parameter | change at [s] | change | re-converged after [s] |")
+    L.append("|---|---|---|---|---|---|")
+    for r in results:
+        if "error" in r:
+            continue
+        for pname, evs in r["metrics"]["reconvergence"].items():
+            for ev in evs:
+                unit = THETA_UNITS[THETA_NAMES.index(pname)]
+                tt = "no" if ev["time_s"] is None else f"{ev['time_s']:.2f}"
+                span = (f"{ev['start_s']:.1f}" if ev["start_s"] == ev["end_s"]
+                        else f"{ev['start_s']:.1f}-{ev['end_s']:.1f}")
+                L.append(f"| {r['scenario']} | {r['trajectory']} | {pname} | {span} | "
+                         f"{ev['change']:.3g} {unit} | {tt} |")
+    L.append("")
+    L.append("## Figures")
+    L.append("")
+    for r in results:
+        if "error" in r:
+            continue
+        key = f"{r['scenario']}_{r['trajectory']}"
+        f = fig_files.get(key)
+        if not f:
+            continue
+        L.append(f"### {r['scenario']} / {r['trajectory']}")
+        L.append("")
+        if r.get("description"):
+            L.append(f"{r['description']} ({r.get('thesis_reference', '')})")
+            L.append("")
+        L.append(f"![estimates]({f['estimates'].relative_to(f['estimates'].parent.parent)})")
+        L.append(f"![error]({f['error'].relative_to(f['error'].parent.parent)})")
+        L.append("")
+    L.append("## What limits the results")
+    L.append("")
+    L.append(LIMITS_TEXT)
+    return "\n".join(L) + "\n"
+
+
+LIMITS_TEXT = """\
+- The estimator identifies theta6/theta7 as constants, but a leak through an orifice changes
+  with the chamber pressures and so with every change of direction; like the thesis (ch. 11.3,
+  13.1) it can follow only the mean leakage. A pressure-dependent leakage regressor (the
+  thesis's own future-work item) is not built yet.
+- Coulomb friction is hard to tell apart from mass and viscous friction with short
+  accelerations (pulse) and from D1n; the estimates of theta2-theta4 trade off against each
+  other after a Coulomb step, which is what the thesis saw too (fig. 11.10).
+- In force-controller mode the load cylinder emulates the extra mass from the *reference*
+  acceleration (B.2) through a PI-lead loop with finite bandwidth; its force error is a real
+  disturbance (D1 tilde) to the IARC. The ideal-load mode removes it
+  (`hftc campaign --load-mode ideal`), which separates force-controller effects from IARC
+  effects (ch. 12.7).
+- The IARC input filters delay the measurements; the reference passes through the same filter
+  so the delay is not a tracking error of the filtered loop, but the `true` error still shows
+  the noise the filters let through.
+"""
