@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/hftc simulate --trajectory optimisation --out results/default
+	$(BIN)/hftc campaign --out results/campaign
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

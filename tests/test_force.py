@@ -177,3 +177,31 @@ def test_invalid_controller_values_raise():
         fc.PILead(kp=1.0, ki=0.0, kd=0.0, tau=0.0)
     with pytest.raises(ConfigError, match="dt"):
         fc.discretise(fc.THESIS, 0.0)
+
+
+def test_stored_aau_redesigns_still_hold_on_the_current_bench(bench, plants):
+    # the presets are design artefacts (like E.1): re-check them on the current model
+    samp = fc.bench_sampling(bench, "tustin")
+    ev = fc.evaluate(fc.AAU_REDESIGN, plants, samp)
+    assert ev["all_stable"]
+    assert ev["worst"]["overshoot_pct"] < fc.REQ_OVERSHOOT_PCT
+    assert ev["worst"]["gain_margin_db"] > 6.0 - 0.5
+    assert ev["worst"]["bandwidth_hz"] > 40.0
+    ev = fc.evaluate(fc.AAU_REDESIGN_MS25, plants, samp)
+    assert ev["meets_requirements"]  # app. B: > 50 Hz, < 30 % at every point
+
+
+def test_runtime_arrays_for_the_compiled_loop(bench):
+    rt = fc.runtime(bench, "thesis")
+    assert rt.method == "zoh" and rt.dt == pytest.approx(1e-3)
+    assert fc._round_sig(rt.a, 4) == pytest.approx(fc.E2_DEN, rel=1e-12)  # (E.2)
+    assert rt.k_ff == pytest.approx(fc.velocity_feedforward_gain(bench))
+    rt = fc.runtime(bench)
+    assert rt.a[0] == 1.0 and len(rt.b) == len(rt.a)
+    z = fc.make_state(rt.b)
+    u = np.array([fc.force_step(rt.b, rt.a, z, 100.0, 0.0, rt.k_ff) for _ in range(300)])
+    # a positive force error opens the valve towards chamber 3, and the integral keeps on
+    assert np.all(u > 0) and u[-1] > u[50]
+    assert u[-1] - u[-2] == pytest.approx(fc.AAU_REDESIGN.ki * 100.0 * rt.dt, rel=1e-3)
+    with pytest.raises(ConfigError, match="preset"):
+        fc.runtime(bench, "fast")

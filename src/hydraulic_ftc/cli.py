@@ -37,10 +37,10 @@ def simulate(
     scenario: Annotated[
         str | None, typer.Option(help="fault scenario name or TOML (implies --controller iarc)")
     ] = None,
-    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "table_9_2",
+    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "tuned",
     estimator: Annotated[
-        str | None, typer.Option(help="estimator preset name or TOML (default table 8.3)")
-    ] = None,
+        str | None, typer.Option(help="estimator preset name or TOML")
+    ] = "cutoff_4hz",
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
@@ -157,8 +157,8 @@ def campaign(
     out: Annotated[Path, typer.Option(help="output folder")] = Path("results/campaign"),
     gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "tuned",
     estimator: Annotated[
-        str | None, typer.Option(help="estimator preset name or TOML (default table 8.3)")
-    ] = None,
+        str | None, typer.Option(help="estimator preset name or TOML")
+    ] = "cutoff_4hz",
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenarios')")
@@ -242,7 +242,7 @@ def campaign(
     for r in failed:
         err_console.print(f"[yellow]run failed:[/] {r['scenario']} / {r['trajectory']}: "
                           f"{r['error']}")
-    for name, path in files.items():
+    for path in files.values():
         console.print(f"  wrote {path}")
 
 

@@ -64,8 +64,8 @@ CONVERGE_HOLD_S = 2.0
 
 @dataclass
 class CampaignOptions:
-    gains: str = "table_9_2"
-    estimator: str | None = None  # None: table 8.3 preset
+    gains: str = "tuned"
+    estimator: str | None = "cutoff_4hz"  # None: the table 8.3 preset
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)
     input_filter_hz: float = 15.0

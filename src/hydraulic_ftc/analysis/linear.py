@@ -3,9 +3,10 @@
 Thesis app. A (eqs. A.1-A.12) and 5.1.3 (eqs. 5.22-5.23). There is no second, hand-written
 linear model here: the state-space matrices are the numerical Jacobian (central differences)
 of :func:`hydraulic_ftc.physics.rig.derivative`, the function the simulator integrates, at a
-steady state of that same function.
+steady state of that same function. It is always called with its default arguments, i.e.
+the full model (5.1)-(5.21) with the steep tanh of (5.3), not the integrator's split form.
 
-Two models:
+Three models:
 
 * ``"test"``: the 6-state test-cylinder model of (A.6)-(A.12), states
   ``[p1, p2, v, x, xv_dot, xv]``, input the test valve command, outputs (A.12)
@@ -29,6 +30,9 @@ Choices (see docs/linear.md):
   orifice are kept (A.3 neglects F_c; here F_c tanh(v0/k_c) ~ F_c at 30 mm/s enters the
   force balance). The coupled bench has one more unknown than equations; the load
   cylinder's force at the operating point closes the system (default 0 N: no load, A.3).
+* the moving operating point: at v0 != 0 the position ramps, x0 + v0 t; the Jacobian's
+  position column is zero there (the net chamber flows vanish, so the volumes' dependence
+  on x drops out), the model is exact to first order along that ramp.
 * Coulomb friction: the tanh of (5.3) is saturated at v0 = 30 mm/s (slope
   F_c/k_c (1 - tanh^2) ~ 0), so the Jacobian carries only B. At v0 ~ 0 its slope
   F_c/k_c = 2e5 Ns/m would dominate the model (a stuck rod); ``coulomb="ignore"``

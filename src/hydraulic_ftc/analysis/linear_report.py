@@ -382,8 +382,8 @@ def analyse(bench: Bench) -> tuple[dict, dict]:
     ok = {m: r for m, r in s["e2_check"].items() if "max_abs_mismatch" in r}
     s["e2_best_method"] = min(ok, key=lambda m: ok[m]["max_abs_mismatch"]) if ok else None
     s["thesis_claims"] = THESIS_CLAIMS
-    data.update(sys_t=sys_t, bode=bode, w_hyd=w_hyd, curves=curves, eig=eig, omega=omega, cmp=cmp, plants=plants,
-                k_slow=k_slow, ctrls=ctrls, samp=samp)
+    data.update(sys_t=sys_t, bode=bode, w_hyd=w_hyd, curves=curves, eig=eig, omega=omega,
+                cmp=cmp, plants=plants, k_slow=k_slow, ctrls=ctrls, samp=samp)
     return s, data
 
 

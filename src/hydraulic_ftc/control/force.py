@@ -11,7 +11,8 @@ Units (app. B, E.2; see docs/linear.md for the reasoning):
 
 Runtime part (plain arrays, numba, used by the compiled kernel)::
 
-    b, a = discretise(controller, dt)          # once, Python: normalised, a[0] = 1
+    rt = runtime(bench, "aau_redesign")        # once, Python: b, a (a[0] = 1), k_ff, dt
+    b, a, k_ff = rt.b, rt.a, rt.k_ff           # or discretise(controller, dt, method)
     z = make_state(b)                           # filter state, zeros(len(b) - 1)
     f_ref = reference_force(a_ref, v_ref, m_emul, b_emul, fc_emul, kc)   # (B.2) [N]
     u_l = force_step(b, a, z, f_ref - f_load, v_ref, k_ff)             # [-], (E.7) + FF
@@ -168,13 +169,58 @@ class PILead:
 # (E.1): kd = 2.195e-7, kp = 6.551e-5, ki = 0.004889; (tau s + 1)^2 = 2.25e-8 s^2 + 3e-4 s + 1
 THESIS = PILead(kp=6.551e-5, ki=0.004889, kd=2.195e-7, tau=1.5e-4, name="thesis (E.1)")
 
+# Redesigns for the AAU bench file (data/aau_bench.toml) by :func:`design` with the default
+# DesignSpec (Ms <= 2) and with ms_max = 2.5, sampled loop at 1 kHz, Tustin. Design
+# artefacts like (E.1), stored so a simulation need not re-run the optimiser; the tests
+# re-check them on the current bench model (docs/linear.md has their figures).
+AAU_REDESIGN = PILead(kp=1.3058e-4, ki=3.1885e-3, kd=7.9156e-7, tau=1.0693e-3,
+                      name="AAU redesign (Ms<=2)")
+AAU_REDESIGN_MS25 = PILead(kp=1.3573e-4, ki=1.7565e-3, kd=1.0179e-6, tau=1.2782e-3,
+                           name="AAU redesign (Ms<=2.5)")
+PRESETS = {"thesis": THESIS, "aau_redesign": AAU_REDESIGN, "aau_redesign_ms25": AAU_REDESIGN_MS25}
+PRESET_C2D = {"thesis": "zoh", "aau_redesign": "tustin", "aau_redesign_ms25": "tustin"}
+
+
+@dataclass(frozen=True)
+class ForceRuntime:
+    """Everything the compiled loop needs for :func:`force_step` (SI, see module notes)."""
+
+    b: np.ndarray  # numerator, z^n .. z^0, [valve opening / N]
+    a: np.ndarray  # denominator, a[0] = 1
+    k_ff: float  # velocity feed-forward [1/(m/s)]
+    dt: float  # sample period [s]
+    method: str  # c2d method used
+    name: str
+
+
+def runtime(bench, preset: str | PILead = "aau_redesign", method: str | None = None,
+            v_ff: float = 0.03) -> ForceRuntime:
+    """(b, a) at the bench's sample rate and the feed-forward gain for the compiled loop.
+
+    ``preset``: a name in :data:`PRESETS` or a :class:`PILead`; ``method`` defaults to the
+    preset's (ZOH for the thesis's, reproducing (E.2)/(E.7); Tustin for the redesigns).
+    """
+    if isinstance(preset, PILead):
+        ctrl, m = preset, method or "tustin"
+    elif preset in PRESETS:
+        ctrl, m = PRESETS[preset], method or PRESET_C2D[preset]
+    else:
+        raise ConfigError(f"unknown force-controller preset {preset!r}; valid: "
+                          f"{', '.join(PRESETS)}")
+    dt = 1.0 / bench.sensors.sample_rate_hz
+    b, a = discretise(ctrl, dt, m)
+    return ForceRuntime(b=b, a=a, k_ff=velocity_feedforward_gain(bench, v_ff), dt=dt,
+                        method=m, name=ctrl.name)
+
 
 # ---------------------------------------------------------------------------------------------
 # discretisation (E.2) and the difference equation (E.7)
 # ---------------------------------------------------------------------------------------------
 
 
-def discretise(controller, dt: float = 1e-3, method: str = "tustin") -> tuple[np.ndarray, np.ndarray]:
+def discretise(
+    controller, dt: float = 1e-3, method: str = "tustin"
+) -> tuple[np.ndarray, np.ndarray]:
     """(b, a) of the controller sampled with python-control's ``sample_system``.
 
     ``controller`` is a :class:`PILead` or a (num, den) pair in s. Returned normalised
@@ -424,7 +470,7 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
     overshoot [%], 10-90 % rise and 2 % settling time [s] of its unit step
     (``control.step_info``), gain margin [dB] / phase margin [deg] with their frequencies and
     the sensitivity peak Ms [-] (``control.stability_margins`` of ``control.frd(L, grid)``,
-    grid 1 rad/s .. 1e5 rad/s or Nyquist, 2000 points), and ``stable`` (closed-loop poles).
+    grid 0.01 rad/s .. 1e5 rad/s or Nyquist, 3000 points), and ``stable`` (closed-loop poles).
     """
     import control
 
@@ -436,7 +482,7 @@ def loop_metrics(controller, plant, sampling: Sampling | None = None,
     # margins of the frequency response on a dense grid (python-control's FRD method): its
     # default grid/polynomial paths misplace Ms of these sampled high-order loops
     w_hi = 1e5 if sampling is None else 0.999 * np.pi / sampling.dt
-    frd = control.frd(lp, np.logspace(0.0, np.log10(w_hi), 2000))
+    frd = control.frd(lp, np.logspace(-2.0, np.log10(w_hi), 3000))
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         gm, pm, sm, wpc, wgc, wms = control.stability_margins(frd)

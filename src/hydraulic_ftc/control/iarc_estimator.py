@@ -7,9 +7,13 @@ takes x_v = u, (7.58)):
   Q1, Q2 of :func:`hydraulic_ftc.physics.rig.valve_flows` at the measured pressures;
 * a 3rd-order Butterworth state-variable filter bank (:mod:`hydraulic_ftc.estimation.filters`)
   gives each filtered signal and its exact filtered derivative s x_f (7.73)-(7.76);
-* regressors (7.77)-(7.79); the signs follow (7.70)-(7.72):
+* regressors (7.77)-(7.79), with the signs that follow from the model (7.2)-(7.3):
   y1 = [s x2f, x2f, S(x2)_f, -1] . [th1..th4],
-  y2 = [s x3f, -(A1/V1)_f] . [th5, th6],  y3 = [s x4f, (A2/V2)_f] . [th5, th7];
+  y2 = [s x3f, +(A1/V1)_f] . [th5, th6],  y3 = [s x4f, -(A2/V2)_f] . [th5, th7].
+  (7.71)-(7.72) as printed carry the opposite signs on th6, th7; rearranging (7.2),
+  -A1/V1 x2 + Q1/V1 = th5 p1' + th6/V1, shows the printed sign is a typo, and (7.78)-(7.79)
+  (both +) are right for th6 only. With the printed signs the leakage estimates came out
+  with the wrong sign in the campaign (docs/iarc.md).
 * three RLS updates (:func:`hydraulic_ftc.estimation.rls.rls_step`), gated while the
   filtered velocity is below the gate (ch. 11.3.1, fig. 11.4);
 * theta5 is estimated by estimators 2 and 3; the law uses their information-weighted
@@ -175,11 +179,11 @@ def step(ep, es, y, u_prev, lp, dt, th, dth, eps_out):
     eps_out[0] = _run_rls(ep, es, EP1, ES1, 4, phi1, z[C_FL, 0], dt, update)
     phi2 = np.empty(2)
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
-    phi2[1] = -z[C_A1V1, 0]
+    phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
     eps_out[1] = _run_rls(ep, es, EP2, ES2, 2, phi2, z[C_Y2, 0], dt, update)
     phi3 = np.empty(2)
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
-    phi3[1] = z[C_A2V2, 0]
+    phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
     eps_out[2] = _run_rls(ep, es, EP3, ES3, 2, phi3, z[C_Y3, 0], dt, update)
     for i in range(4):
         th[i] = es[ES1 + i]
