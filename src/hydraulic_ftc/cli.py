@@ -30,8 +30,10 @@ def _fail(msg: str, code: int = 2) -> None:
 @app.command()
 def simulate(
     trajectory: Annotated[
-        str, typer.Option(help="optimisation | pulse | sine | mixed | constant, or a CSV file")
-    ] = "optimisation",
+        str | None,
+        typer.Option(help="optimisation | pulse | sine | mixed | constant, or a CSV file "
+                          "(default: the scenario's, else optimisation)"),
+    ] = None,
     duration: Annotated[float | None, typer.Option(help="length [s] (trajectory default)")] = None,
     controller: Annotated[str, typer.Option(help="baseline | open_loop | iarc")] = "baseline",
     scenario: Annotated[
@@ -67,8 +69,8 @@ def simulate(
     try:
         b = load_bench(bench)
         dt = 1.0 / b.sensors.sample_rate_hz
-        traj: str | tr.Trajectory = trajectory
-        if trajectory.lower().endswith(".csv"):
+        traj: str | tr.Trajectory | None = trajectory
+        if trajectory is not None and trajectory.lower().endswith(".csv"):
             if duration is not None:
                 _fail("--duration cannot be combined with a CSV trajectory")
             traj = tr.from_csv(trajectory, dt=dt)
@@ -89,8 +91,6 @@ def simulate(
                 sc = sc.model_copy(update={"load_mode": load_mode})
             iarc = iarc_options(CampaignOptions(gains=gains, estimator=estimator,
                                                 ranges=ranges))
-            if trajectory == "optimisation" and scenario is not None:
-                traj = sc.trajectory
         with Progress(
             SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
             console=err_console, transient=True,

@@ -176,7 +176,7 @@ def read_valve_csv(path: str | Path, t: np.ndarray) -> np.ndarray:
 
 def prepare(
     bench: Bench | str | Path | None = None,
-    trajectory: str | tr.Trajectory = "optimisation",
+    trajectory: str | tr.Trajectory | None = None,
     duration: float | None = None,
     controller: str = "baseline",
     noise: bool = True,
@@ -193,10 +193,12 @@ def prepare(
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
         bench = load_bench(bench)
+    if scenario is None and trajectory is None:
+        trajectory = "optimisation"
     if scenario is not None and not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if scenario is not None:
-        if not isinstance(trajectory, tr.Trajectory) and trajectory == "optimisation":
+        if trajectory is None:
             trajectory = scenario.trajectory  # the scenario's unless one was asked for
         if duration is None and not isinstance(trajectory, tr.Trajectory):
             duration = scenario.duration_s
@@ -369,7 +371,7 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
 
 def simulate(
     bench: Bench | str | Path | None = None,
-    trajectory: str | tr.Trajectory = "optimisation",
+    trajectory: str | tr.Trajectory | None = None,
     duration: float | None = None,
     controller: str = "baseline",
     noise: bool = True,
@@ -389,9 +391,10 @@ def simulate(
     ----------
     bench : Bench, path or None
         Bench model; ``None`` loads the AAU bench shipped with the package.
-    trajectory : str or Trajectory
+    trajectory : str or Trajectory, optional
         One of :data:`hydraulic_ftc.trajectories.TRAJECTORY_NAMES` or a Trajectory built
-        with the same sample period (e.g. ``trajectories.from_csv``).
+        with the same sample period (e.g. ``trajectories.from_csv``); default: the
+        scenario's trajectory, else "optimisation".
     duration : float, optional
         Length [s] for a named trajectory (its default otherwise).
     controller : {"baseline", "open_loop", "iarc"}
