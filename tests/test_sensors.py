@@ -84,4 +84,5 @@ def test_velocity_from_filtered_position():
     # with noise the derived velocity is much quieter than raw differencing of 0.1 mm noise
     resn = hf.simulate(b, trajectory="sine", duration=12.0, noise=True)
     raw = np.diff(resn["x_meas"]) / 1e-3
-    assert np.std(resn["v_meas"][m] - res["v_meas"][m]) < 0.1 * np.std(raw - np.diff(resn["x"]) / 1e-3)
+    raw_err = raw - np.diff(resn["x"]) / 1e-3
+    assert np.std(resn["v_meas"][m] - res["v_meas"][m]) < 0.1 * np.std(raw_err)

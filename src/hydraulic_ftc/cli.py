@@ -168,6 +168,9 @@ def campaign(
     ] = None,
     trajectories: Annotated[str, typer.Option(help="comma-separated")] = "pulse,sine",
     workers: Annotated[int | None, typer.Option(help="processes (default: all cores)")] = None,
+    force_controller: Annotated[
+        str, typer.Option(help="load force controller: thesis | aau_redesign | aau_redesign_ms25")
+    ] = "thesis",
     duration: Annotated[float | None, typer.Option(help="override every run's length [s]")] = None,
     noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
 ) -> None:
@@ -186,6 +189,7 @@ def campaign(
     try:
         opt = CampaignOptions(gains=gains, estimator=estimator, ranges=ranges,
                               load_mode=load_mode, workers=workers, noise=noise,
+                              force_controller=force_controller,
                               trajectories=tuple(t.strip() for t in trajectories.split(",")),
                               duration_s=duration)
         if scenarios:
@@ -277,6 +281,15 @@ def show_bench(
                               for a in (a3, a4)],
     }
     console.print_json(json.dumps(info))
+
+
+def _register_subcommands() -> None:
+    from hydraulic_ftc.cli_linear import register
+
+    register(app)
+
+
+_register_subcommands()
 
 
 def main() -> None:  # pragma: no cover

@@ -68,6 +68,7 @@ class CampaignOptions:
     estimator: str | None = "cutoff_4hz"  # None: the table 8.3 preset
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)
+    force_controller: str = "thesis"  # control.force.PRESETS
     input_filter_hz: float = 15.0
     pressure_filter_hz: float | None = None
     noise: bool = True
@@ -94,7 +95,9 @@ def iarc_options(opt: CampaignOptions):
                              input_filter_hz=opt.input_filter_hz,
                              pressure_filter_hz=opt.pressure_filter_hz)
     est = None if opt.estimator is None else load_estimator(_preset(opt.estimator))
-    return IarcOptions(settings=settings, estimator=est)
+    out = IarcOptions(settings=settings, estimator=est, force_preset=opt.force_controller)
+    _ = out.force_controller  # validate the name here, before any worker starts
+    return out
 
 
 def _preset(name: str) -> str:
@@ -503,7 +506,8 @@ def _markdown(results, opt, doc, fig_files, summary_fig, wall_s) -> str:
              "the next change). Flow and bulk-modulus truths are 1 s means (they vary with "
              "every stroke). `no` = not reached before the next change or the end.")
     L.append("")
-    L.append("| scenario | trajectory | parameter | change at [s] | change | re-converged after [s] |")
+    L.append("| scenario | trajectory | parameter | change at [s] | change | "
+             "re-converged after [s] |")
     L.append("|---|---|---|---|---|---|")
     for r in results:
         if "error" in r:

@@ -61,8 +61,18 @@ class IarcOptions:
     initial: InitialEstimates | None = None
     estimator: object | None = None  # EstimatorSettings; None = the table 8.3 preset
     estimate: bool = True
-    force_controller: force.PILead = force.THESIS
-    force_c2d: str = "zoh"  # the method that reproduces the thesis's (E.2), see docs/linear.md
+    force_preset: str = "thesis"  # control.force.PRESETS: thesis (E.1) | aau_redesign | ...
+
+    @property
+    def force_controller(self) -> force.PILead:
+        if self.force_preset not in force.PRESETS:
+            raise ConfigError(f"unknown force controller {self.force_preset!r}; "
+                              f"known: {', '.join(force.PRESETS)}")
+        return force.PRESETS[self.force_preset]
+
+    @property
+    def force_c2d(self) -> str:  # ZOH reproduces the thesis's (E.2); docs/linear.md
+        return force.PRESET_C2D[self.force_preset]
 
 
 def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions):
