@@ -108,6 +108,20 @@ def main() -> None:
     print(f"kernel: {args.duration:.0f} s simulated in {best * 1e3:.1f} ms "
           f"-> {args.duration / best:.0f}x real time", flush=True)
 
+    # the full IARC loop (estimator, force controller, filters) on the nominal scenario
+    from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+
+    prep_i = prepare(controller="iarc", scenario="nominal", trajectory="optimisation",
+                     duration=args.duration, iarc=iarc_options(CampaignOptions()))
+    run_prepared(prep_i)
+    walls_i = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        run_prepared(prep_i)
+        walls_i.append(time.perf_counter() - t0)
+    best_i = min(walls_i)
+    print(f"IARC kernel: {args.duration / best_i:.0f}x real time", flush=True)
+
     ref_dur = args.duration if args.ref_duration is None else min(args.ref_duration,
                                                                   args.duration)
     n_ref = int(round(ref_dur / prep.dt))
@@ -145,6 +159,12 @@ def main() -> None:
             "peak_traced_memory_mb": round(peak / 2**20, 2),
             "process_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                                         1),
+        },
+        "iarc_kernel": {
+            "run": "nominal scenario, optimisation trajectory x2, tuned gains, estimator "
+                   "cutoff_4hz, thesis force controller, noise",
+            "wall_s_best": round(best_i, 5),
+            "real_time_factor": round(args.duration / best_i, 1),
         },
         "compile": comp,
         "reference_solve_ivp": {
