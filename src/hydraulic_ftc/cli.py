@@ -39,7 +39,7 @@ def simulate(
     scenario: Annotated[
         str | None, typer.Option(help="fault scenario name or TOML (implies --controller iarc)")
     ] = None,
-    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "tuned",
+    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "ga",
     estimator: Annotated[
         str | None, typer.Option(help="estimator preset name or TOML")
     ] = "cutoff_4hz",
@@ -155,7 +155,7 @@ def _read_supply_csv(path: Path):
 @app.command()
 def campaign(
     out: Annotated[Path, typer.Option(help="output folder")] = Path("results/campaign"),
-    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "tuned",
+    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "ga",
     estimator: Annotated[
         str | None, typer.Option(help="estimator preset name or TOML")
     ] = "cutoff_4hz",
@@ -287,6 +287,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_linear import register
 
     register(app)
+    from hydraulic_ftc.cli_tune import register as register_tune
+
+    register_tune(app)
 
 
 _register_subcommands()

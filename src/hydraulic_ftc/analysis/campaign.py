@@ -64,7 +64,7 @@ CONVERGE_HOLD_S = 2.0
 
 @dataclass
 class CampaignOptions:
-    gains: str = "tuned"
+    gains: str = "ga"
     estimator: str | None = "cutoff_4hz"  # None: the table 8.3 preset
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)

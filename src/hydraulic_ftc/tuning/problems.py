@@ -80,6 +80,12 @@ GAIN_BOUNDS: dict[str, tuple[Variable, ...]] = {
         Variable("k_scale", 1.0, 2000.0, 1.0, "1/m", "tuning/simple.py space"),
     ),
 }
+# cost of the gain problem: (8.2) is the thesis's final choice; (D.2) its first one
+GAIN_COSTS = {
+    "acceleration": ("RMS acceleration error (8.2)", "m/s^2", "(8.2)-(8.3)"),
+    "velocity": ("RMS velocity error (D.2)", "m/s", "(D.2)-(D.3)"),
+    "position": ("RMS position error", "m", "beyond the thesis"),
+}
 GAIN_FIELDS = {"k1": "k1_1_s", "k2": "k2_ns_m", "k3": "k3_m2_sn", "k_scale": "k_scale_1_m",
                "eps2": "eps2", "eps3": "eps3"}
 # eps2, eps3 as decision variables (beyond the thesis, which fixed them per run, table 8.1):
@@ -329,16 +335,25 @@ class GainProblem:
     noise: bool = False
     load_mode: str | None = None
     u_abort: float = 1.5
-    penalty: float = 100.0  # [m/s^2]; a good run costs ~0.1-1 m/s^2
+    penalty: float = 100.0  # a good run costs ~0.05-1 m/s^2 (~1 mm/s, ~0.1 mm)
     record_every: int = 1
+    cost: str = "acceleration"
 
     kind = "gains"
-    cost_name = "RMS acceleration error (8.2)"
-    cost_unit = "m/s^2"
+
+    @property
+    def cost_name(self) -> str:
+        return GAIN_COSTS.get(self.cost, ("?", "?", ""))[0]
+
+    @property
+    def cost_unit(self) -> str:
+        return GAIN_COSTS.get(self.cost, ("?", "?", ""))[1]
 
     # -- set-up -----------------------------------------------------------------------
     def validate(self) -> None:
         """Raise ConfigError for unknown presets or bad numbers (before any worker runs)."""
+        if self.cost not in GAIN_COSTS:
+            raise ConfigError(f"unknown gain cost {self.cost!r}; known: {', '.join(GAIN_COSTS)}")
         if self.bounds not in GAIN_BOUNDS:
             raise ConfigError(f"unknown gain bounds {self.bounds!r}; known: "
                               f"{', '.join(GAIN_BOUNDS)}")
@@ -417,10 +432,9 @@ class GainProblem:
                          for v in self.variables()])
 
     def iarc_options(self, gains):
+        from hydraulic_ftc.analysis.campaign import _preset as est_path
         from hydraulic_ftc.config.estimator import load_estimator
         from hydraulic_ftc.control.setup import IarcOptions, iarc_settings
-
-        from hydraulic_ftc.analysis.campaign import _preset as est_path
 
         est = None if self.estimator is None else _load_cached(load_estimator,
                                                                est_path(self.estimator))
@@ -441,10 +455,14 @@ class GainProblem:
         else:
             acc = rms_acceleration_error(res["t"], res["v"], res["a_ref"])
             e = res["x_ref"] - res["x"]
+            ev = res["v_ref"] - res["v"]
+            rms_x = float(np.sqrt(np.mean(e * e)))
+            rms_v = float(np.sqrt(np.mean(ev * ev)))
             out.update({
-                "cost": acc,
+                "cost": {"acceleration": acc, "velocity": rms_v, "position": rms_x}[self.cost],
                 "rms_acceleration_error_m_s2": acc,
-                "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(e * e))),
+                "rms_velocity_error_mm_s": 1e3 * rms_v,
+                "rms_position_error_mm": 1e3 * rms_x,
                 "max_position_error_mm": 1e3 * float(np.max(np.abs(e))),
                 "max_abs_valve_command": float(np.max(np.abs(res["u_t_cmd"]))),
             })
