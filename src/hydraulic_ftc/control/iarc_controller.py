@@ -18,7 +18,6 @@ step has the uniform controller signature of :mod:`hydraulic_ftc.control.baselin
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 from hydraulic_ftc.control import iarc_estimator as est
@@ -86,7 +85,8 @@ S_DTHETA = 17  # its rate (7)
 S_UPREV = 24  # previous commands (2)
 S_LOADZ = 26  # force controller state (N_LOAD - 1)
 S_INIT = S_LOADZ + N_LOAD - 1  # 0 until the first sample initialised the filters
-S_EST = S_INIT + 1  # estimator state (iarc_estimator.N_ES)
+S_SCRATCH = S_INIT + 1  # per-sample scratch: filtered inputs (6), reference (4), law (N_LO)
+S_EST = S_SCRATCH + 10 + N_LO  # estimator state (iarc_estimator.N_ES)
 N_CS = S_EST + est.N_ES
 
 
@@ -128,19 +128,19 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
             dth[i] = 0.0
     # 3. first-order low-pass on the law's inputs (11.2); the reference through the same
     #    filter as x and v, so the filter's delay does not become a tracking error
-    f = np.empty(6)
+    f = cs[S_SCRATCH:S_SCRATCH + 6]  # scratch views: no allocation in the 1 kHz step
     for i in range(6):
         if i < 2:
             f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
         else:
             f[i] = iir_step(b_pr, a_pr, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
-    rf = np.empty(4)
+    rf = cs[S_SCRATCH + 6:S_SCRATCH + 10]
     for i in range(4):
         rf[i] = iir_step(b_in, a_in, cs[S_REFF + i:S_REFF + i + 1], r[i])
         if cp[P_FILT_REF] < 0.5:
             rf[i] = r[i]
     # 4. the law (7.1, 7.118)
-    lo = np.empty(N_LO)
+    lo = cs[S_SCRATCH + 10:S_SCRATCH + 10 + N_LO]
     u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], rf, lo)
     cs[S_UPREV] = u[0]
     cs[S_UPREV + 1] = u[1]

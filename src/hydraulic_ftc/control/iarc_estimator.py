@@ -79,7 +79,8 @@ _o = S_Z + N_CH * ORDER
 for _n in SIZES:
     _ES_OFF.append(_o)
     _o += _state_block(_n)
-N_ES = _o
+S_SCR = _o  # per-sample scratch: raw channels (N_CH) and the regressors (4 + 2 + 2)
+N_ES = _o + N_CH + 8
 ES1, ES2, ES3 = _ES_OFF
 
 
@@ -163,7 +164,7 @@ def step(ep, es, y, u_prev, lp, dt, th, dth, eps_out):
 
     Returns 1.0 when the estimators updated (excitation gate open), else 0.0.
     """
-    raw = np.empty(N_CH)
+    raw = es[S_SCR:S_SCR + N_CH]  # scratch views: no allocation in the 1 kHz step
     _signals(y, u_prev, lp, raw)
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     ad = ep[E_AD:E_AD + ORDER * ORDER].reshape((ORDER, ORDER))
@@ -171,17 +172,17 @@ def step(ep, es, y, u_prev, lp, dt, th, dth, eps_out):
     svf_bank_step(ad, bd, z, raw)
     x2f, ax2f = z[C_X2, 0], z[C_X2, 1]
     update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE]
-    phi1 = np.empty(4)
+    phi1 = es[S_SCR + N_CH:S_SCR + N_CH + 4]
     phi1[0] = ax2f  # s x2f  (7.77)
     phi1[1] = x2f
     phi1[2] = z[C_S, 0]
     phi1[3] = -1.0  # (-1)_f of a constant
     eps_out[0] = _run_rls(ep, es, EP1, ES1, 4, phi1, z[C_FL, 0], dt, update)
-    phi2 = np.empty(2)
+    phi2 = es[S_SCR + N_CH + 4:S_SCR + N_CH + 6]
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
     eps_out[1] = _run_rls(ep, es, EP2, ES2, 2, phi2, z[C_Y2, 0], dt, update)
-    phi3 = np.empty(2)
+    phi3 = es[S_SCR + N_CH + 6:S_SCR + N_CH + 8]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
     eps_out[2] = _run_rls(ep, es, EP3, ES3, 2, phi3, z[C_Y3, 0], dt, update)
