@@ -150,9 +150,19 @@ def list_presets(kind: str) -> list[str]:
     return sorted(f.stem[len(kind) + 1:] for f in PRESET_DIR.glob(f"{kind}_*.toml"))
 
 
+def _load_preset(model, kind: str, name_or_path: str | Path):
+    from hydraulic_ftc.errors import ConfigError
+
+    path = _preset_path(kind, name_or_path)
+    if not path.is_file():
+        raise ConfigError(f"{kind} preset {str(name_or_path)!r} not found (no file {path}); "
+                          f"shipped: {', '.join(list_presets(kind))}")
+    return load_model(model, path)
+
+
 def load_gains(name_or_path: str | Path = "table_9_2") -> Gains:
-    return load_model(Gains, _preset_path("gains", name_or_path))
+    return _load_preset(Gains, "gains", name_or_path)
 
 
 def load_bounds(name_or_path: str | Path = "table_9_1") -> Bounds:
-    return load_model(Bounds, _preset_path("ranges", name_or_path))
+    return _load_preset(Bounds, "ranges", name_or_path)
