@@ -52,6 +52,14 @@ def machine() -> dict:
     }
 
 
+def merge_results(key: str, entry: dict) -> None:
+    """Write ``entry`` under ``key`` of bench/results.json, keeping the other keys."""
+    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    data[key] = entry
+    RESULTS.write_text(json.dumps(data, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+
+
 _CHILD = """
 import time, sys
 t0 = time.perf_counter()
@@ -182,10 +190,7 @@ def main() -> None:
         },
         "target": {"real_time_factor_min": 500},
     }
-    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    data["simulator"] = entry
-    RESULTS.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    merge_results("simulator", entry)
 
 
 if __name__ == "__main__":

@@ -86,7 +86,7 @@ def main() -> None:
         args.estimator_generations, args.estimator_population = 2, 6
         args.gain_generations, args.gain_population = 2, 6
 
-    from bench_simulator import machine
+    from bench_simulator import machine, merge_results
 
     from hydraulic_ftc.tuning.ga import GaOptions, LocalEvaluator, SerialEvaluator
     from hydraulic_ftc.tuning.problems import EstimatorProblem, GainProblem, warm_kernel
@@ -206,10 +206,7 @@ def main() -> None:
     }
     for ck in OUT.glob("ga_*/checkpoint.pkl"):  # bench outputs keep no pickles
         ck.unlink()
-    data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    data["tuning"] = results
-    RESULTS.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    merge_results("tuning", results)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,12 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+# options shared by `simulate` and `campaign`
+GainsOpt = Annotated[str, typer.Option(help="IARC gains preset name or TOML")]
+EstimatorOpt = Annotated[str | None, typer.Option(help="estimator preset name or TOML")]
+RangesOpt = Annotated[str, typer.Option(help="parameter-range preset or TOML")]
+
+
 def _fail(msg: str, code: int = 2) -> None:
     err_console.print(f"[bold red]error:[/] {msg}")
     raise typer.Exit(code)
@@ -39,11 +45,9 @@ def simulate(
     scenario: Annotated[
         str | None, typer.Option(help="fault scenario name or TOML (implies --controller iarc)")
     ] = None,
-    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "ga",
-    estimator: Annotated[
-        str | None, typer.Option(help="estimator preset name or TOML")
-    ] = "cutoff_4hz",
-    ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
+    gains: GainsOpt = "ga",
+    estimator: EstimatorOpt = "cutoff_4hz",
+    ranges: RangesOpt = "table_9_1",
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
     ] = None,
@@ -155,11 +159,9 @@ def _read_supply_csv(path: Path):
 @app.command()
 def campaign(
     out: Annotated[Path, typer.Option(help="output folder")] = Path("results/campaign"),
-    gains: Annotated[str, typer.Option(help="IARC gains preset name or TOML")] = "ga",
-    estimator: Annotated[
-        str | None, typer.Option(help="estimator preset name or TOML")
-    ] = "cutoff_4hz",
-    ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
+    gains: GainsOpt = "ga",
+    estimator: EstimatorOpt = "cutoff_4hz",
+    ranges: RangesOpt = "table_9_1",
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenarios')")
     ] = None,
