@@ -3,34 +3,60 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from hydraulic_ftc.errors import HftcError
 
+# help texts are plain text: units in brackets ("[s]", "[mm]") are not Rich markup
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    rich_markup_mode=None,
     help="hydraulic_ftc: simulate and control the AAU hydraulic test bench.",
 )
 console = Console()
 err_console = Console(stderr=True)
 
-
-# options shared by `simulate` and `campaign`
-GainsOpt = Annotated[str, typer.Option(help="IARC gains preset name or TOML")]
-EstimatorOpt = Annotated[str | None, typer.Option(help="estimator preset name or TOML")]
-RangesOpt = Annotated[str, typer.Option(help="parameter-range preset or TOML")]
+PRESET_RULE = ("a name is a shipped preset; a path needs a suffix or a folder separator "
+               "(x.toml, ./x)")
+# options shared by `simulate` and `campaign` (None: the default preset, so that an option
+# given with the baseline controller can be told apart and refused)
+GainsOpt = Annotated[str | None, typer.Option(
+    help=f"IARC gains preset or TOML (default ga; {PRESET_RULE})")]
+EstimatorOpt = Annotated[str | None, typer.Option(
+    help="estimator preset or TOML (default cutoff_4hz)")]
+RangesOpt = Annotated[str | None, typer.Option(
+    help="parameter-range preset or TOML (default table_9_1)")]
+IARC_DEFAULTS = {"gains": "ga", "estimator": "cutoff_4hz", "ranges": "table_9_1"}
 
 
 def _fail(msg: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {msg}")
+    err_console.print(f"[bold red]error:[/] {escape(str(msg))}")
     raise typer.Exit(code)
+
+
+def _interrupted(e, note: str = "") -> None:
+    """Exit after SIGINT / SIGTERM (clean-up already done by the context managers)."""
+    from hydraulic_ftc.interrupts import Interrupted
+
+    code = e.exit_code if isinstance(e, Interrupted) else 130
+    name = e.name if isinstance(e, Interrupted) else "SIGINT"
+    err_console.print(f"[bold red]interrupted[/] ({name}); nothing was written"
+                      + escape(note))
+    raise typer.Exit(code)
+
+
+def _wrote(files) -> None:
+    for path in files:
+        console.print(f"  wrote {escape(str(path))}")
 
 
 @app.command()
@@ -45,9 +71,9 @@ def simulate(
     scenario: Annotated[
         str | None, typer.Option(help="fault scenario name or TOML (implies --controller iarc)")
     ] = None,
-    gains: GainsOpt = "ga",
-    estimator: EstimatorOpt = "cutoff_4hz",
-    ranges: RangesOpt = "table_9_1",
+    gains: GainsOpt = None,
+    estimator: EstimatorOpt = None,
+    ranges: RangesOpt = None,
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
     ] = None,
@@ -59,42 +85,83 @@ def simulate(
         Path | None, typer.Option(help="CSV with t [s], ps_bar: supply pressure over time")
     ] = None,
     noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
-    seed: Annotated[int, typer.Option(help="noise seed")] = 0,
-    out: Annotated[Path, typer.Option(help="output folder")] = Path("results/run"),
+    seed: Annotated[int, typer.Option(help="noise seed (>= 0)")] = 0,
+    out: Annotated[str, typer.Option(
+        help="output folder: new, empty or a previous simulate result")] = "results/run",
     plot: Annotated[bool, typer.Option(help="write figure.png")] = True,
 ) -> None:
     """Simulate the bench; write timeseries.parquet, summary.json and figure.png to OUT."""
+    from hydraulic_ftc.interrupts import handle_signals
+
+    try:
+        with handle_signals():
+            _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
+                      load_mode, bench, valves, supply, noise, seed, out, plot)
+    except KeyboardInterrupt as e:
+        _interrupted(e)
+
+
+def _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
+              load_mode, bench, valves, supply, noise, seed, out, plot) -> None:
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from hydraulic_ftc import trajectories as tr
     from hydraulic_ftc.config import load_bench
+    from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.outputs import OutputFolder
     from hydraulic_ftc.sim.simulate import prepare, run_prepared
 
+    try:
+        if seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {seed}")
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration must be a positive number of seconds, got {duration}")
+        if load_mode not in (None, "force_controller", "ideal"):
+            raise ConfigError("--load-mode must be force_controller or ideal")
+        iarc_run = scenario is not None or controller == "iarc"
+        given = [f"--{k}" for k, v in (("gains", gains), ("estimator", estimator),
+                                       ("ranges", ranges)) if v is not None]
+        if not iarc_run and given:
+            raise ConfigError(f"{', '.join(given)} set(s) the IARC controller, but this run "
+                              f"uses --controller {controller}; add --controller iarc (or a "
+                              "--scenario) or leave the option(s) out")
+        if not iarc_run and load_mode is not None:
+            raise ConfigError("--load-mode applies to the IARC controller (a --scenario or "
+                              "--controller iarc) only")
+        folder = OutputFolder(out, "simulate").acquire()  # checked before the run
+    except HftcError as e:
+        _fail(str(e))
+        return
     try:
         b = load_bench(bench)
         dt = 1.0 / b.sensors.sample_rate_hz
         traj: str | tr.Trajectory | None = trajectory
         if trajectory is not None and trajectory.lower().endswith(".csv"):
             if duration is not None:
-                _fail("--duration cannot be combined with a CSV trajectory")
+                raise ConfigError("--duration cannot be combined with a CSV trajectory")
             traj = tr.from_csv(trajectory, dt=dt)
         inputs = None
         if supply is not None:
             inputs = {"ps": _read_supply_csv(supply)}
         sc = None
         iarc = None
-        if scenario is not None or controller == "iarc":
+        if iarc_run:
             from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
             from hydraulic_ftc.config.scenario import load_scenario
 
             controller = "iarc"
             sc = load_scenario(scenario or "nominal")
-            if load_mode is not None:
-                if load_mode not in ("force_controller", "ideal"):
-                    _fail("--load-mode must be force_controller or ideal")
+            if supply is not None and sc.signals.supply_pressure_bar is not None:
+                raise ConfigError(f"--supply conflicts with scenario {sc.name!r}, which sets "
+                                  "signals.supply_pressure_bar; use one or the other")
+            if load_mode is not None and load_mode != sc.load_mode:
+                err_console.print(f"note: --load-mode {load_mode} overrides scenario "
+                                  f"{escape(repr(sc.name))}'s load_mode = {sc.load_mode}")
                 sc = sc.model_copy(update={"load_mode": load_mode})
-            iarc = iarc_options(CampaignOptions(gains=gains, estimator=estimator,
-                                                ranges=ranges))
+            iarc = iarc_options(CampaignOptions(
+                gains=gains or IARC_DEFAULTS["gains"],
+                estimator=estimator or IARC_DEFAULTS["estimator"],
+                ranges=ranges or IARC_DEFAULTS["ranges"]))
         with Progress(
             SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
             console=err_console, transient=True,
@@ -102,19 +169,23 @@ def simulate(
             task = progress.add_task("preparing (first run compiles the kernel)", total=None)
             prep = prepare(b, traj, duration, controller, noise, seed, inputs,
                            valve_profile=valves, scenario=sc, iarc=iarc)
+            for w in prep.meta.get("warnings", []):
+                err_console.print(f"[yellow]warning:[/] {escape(w)}")
             progress.update(task, description=f"simulating {prep.traj.duration:.1f} s")
             t0 = time.perf_counter()
             res = run_prepared(prep)
             wall = time.perf_counter() - t0
             progress.update(task, description="writing results")
             res.meta["wall_time_s"] = wall
-            files = res.save(out, plot=plot)
+            files = res.save(out, plot=plot, folder=folder)
     except HftcError as e:
+        folder.release()
         _fail(str(e))
         return
+    folder.release()
     s = res.summary()
-    table = Table(title=f"{res.meta['trajectory']} / {res.meta['controller']} "
-                        f"({res.meta['duration_s']:.1f} s, {wall:.2f} s wall)")
+    table = _Table(title=escape(f"{res.meta['trajectory']} / {res.meta['controller']} "
+                               f"({res.meta['duration_s']:.1f} s, {wall:.2f} s wall)"))
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("RMS position error [mm]", f"{s['rms_position_error_mm']:.3f}")
@@ -125,13 +196,24 @@ def simulate(
         table.add_row(f"{c} min / max [bar]", f"{s[f'min_{c}_bar']:.1f} / {s[f'max_{c}_bar']:.1f}")
     table.add_row("max |test valve command|", f"{s['max_abs_valve_command_test']:.3f}")
     console.print(table)
-    for _, path in sorted(files.items()):
-        console.print(f"  wrote {path}")
+    _wrote(p for _, p in sorted(files.items()))
+
+
+class _Table(Table):
+    """A Rich table whose cells and headers are text: "[mm]" is shown, not parsed."""
+
+    def add_column(self, header="", *args, **kw):
+        return super().add_column(escape(header) if isinstance(header, str) else header,
+                                  *args, **kw)
+
+    def add_row(self, *cells, **kw):
+        return super().add_row(*(escape(c) if isinstance(c, str) else c for c in cells), **kw)
 
 
 def _read_supply_csv(path: Path):
+    """(t [s], ps [Pa]) from a CSV with columns t, ps_bar (header names stripped, like the
+    trajectory CSV; UTF-8; ``#`` lines are comments)."""
     import csv
-    import math
 
     import numpy as np
 
@@ -139,37 +221,52 @@ def _read_supply_csv(path: Path):
 
     if not path.is_file():
         raise ConfigError(f"{path}: supply file not found")
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows or "t" not in rows[0] or "ps_bar" not in rows[0]:
-        raise ConfigError(f"{path}: needs columns 't' and 'ps_bar'")
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            rows = [r for r in csv.reader(fh)
+                    if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}); CSV files must be "
+                          "UTF-8") from None
+    except (OSError, csv.Error) as e:
+        raise ConfigError(f"{path}: cannot read the supply CSV: {e}") from None
+    header = [h.strip() for h in rows[0]] if rows else []
+    if "t" not in header or "ps_bar" not in header:
+        raise ConfigError(f"{path}: needs columns 't' and 'ps_bar' (header: {header})")
+    it, ip = header.index("t"), header.index("ps_bar")
     t, ps = [], []
-    for i, r in enumerate(rows, start=2):
+    for i, r in enumerate(rows[1:], start=2):
         try:
-            tv, pv = float(r["t"]), float(r["ps_bar"])
-        except (TypeError, ValueError):
+            tv, pv = float(r[it]), float(r[ip])
+        except (IndexError, ValueError):
             raise ConfigError(f"{path}: row {i}: 't' and 'ps_bar' must be numbers") from None
         if not (math.isfinite(tv) and math.isfinite(pv)):
             raise ConfigError(f"{path}: row {i}: NaN or infinity in 't' or 'ps_bar'")
         t.append(tv)
         ps.append(pv * 1e5)
+    if not t:
+        raise ConfigError(f"{path}: no data rows below the header")
     return (np.array(t), np.array(ps))
 
 
 @app.command()
 def campaign(
-    out: Annotated[Path, typer.Option(help="output folder")] = Path("results/campaign"),
-    gains: GainsOpt = "ga",
-    estimator: EstimatorOpt = "cutoff_4hz",
-    ranges: RangesOpt = "table_9_1",
+    out: Annotated[str, typer.Option(
+        help="output folder: new, empty or a previous campaign result")] = "results/campaign",
+    gains: GainsOpt = None,
+    estimator: EstimatorOpt = None,
+    ranges: RangesOpt = None,
     load_mode: Annotated[
-        str | None, typer.Option(help="force_controller | ideal (default: the scenarios')")
+        str | None, typer.Option(help="force_controller | ideal, for every scenario (default: "
+                                      "each scenario's own; the option wins)")
     ] = None,
     scenarios: Annotated[
         str | None, typer.Option(help="comma-separated scenario names (default: all)")
     ] = None,
-    trajectories: Annotated[str, typer.Option(help="comma-separated")] = "pulse,sine",
-    workers: Annotated[int | None, typer.Option(help="processes (default: all cores)")] = None,
+    trajectories: Annotated[str | None, typer.Option(
+        help="comma-separated (default: pulse,sine and the nominal optimisation run); "
+             "given, exactly these")] = None,
+    workers: Annotated[int | None, typer.Option(help="processes >= 1 (default: all cores)")] = None,
     force_controller: Annotated[
         str, typer.Option(help="load force controller: thesis | aau_redesign | aau_redesign_ms25")
     ] = "thesis",
@@ -177,36 +274,84 @@ def campaign(
     noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
 ) -> None:
     """Run nominal and every fault scenario with the IARC; write the table 11.2 report."""
+    from hydraulic_ftc.interrupts import handle_signals
+
+    try:
+        with handle_signals():
+            _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
+                      workers, force_controller, duration, noise)
+    except KeyboardInterrupt as e:
+        _interrupted(e, "; the worker processes were stopped")
+
+
+def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories, workers,
+              force_controller, duration, noise) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hydraulic_ftc.analysis.campaign import (
         TABLE_COLUMNS,
+        TRAJECTORIES,
         CampaignOptions,
         run_campaign,
         write_report,
     )
     from hydraulic_ftc.config.scenario import list_scenarios
     from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.outputs import OutputFolder
 
     try:
-        opt = CampaignOptions(gains=gains, estimator=estimator, ranges=ranges,
+        if workers is not None and workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}")
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration must be a positive number of seconds, got {duration}")
+        if load_mode not in (None, "force_controller", "ideal"):
+            raise ConfigError("--load-mode must be force_controller or ideal")
+        if trajectories is None:
+            trajs, opt_nominal = TRAJECTORIES, True
+        else:
+            trajs = tuple(t.strip() for t in trajectories.split(",") if t.strip())
+            opt_nominal = False
+            if not trajs:
+                raise ConfigError("--trajectories: give at least one trajectory name")
+            from hydraulic_ftc.trajectories import TRAJECTORY_NAMES
+
+            bad = [t for t in trajs if t not in TRAJECTORY_NAMES]
+            if bad:
+                raise ConfigError(f"--trajectories: unknown {bad}; valid: "
+                                  f"{', '.join(TRAJECTORY_NAMES)}")
+        opt = CampaignOptions(gains=gains or IARC_DEFAULTS["gains"],
+                              estimator=estimator or IARC_DEFAULTS["estimator"],
+                              ranges=ranges or IARC_DEFAULTS["ranges"],
                               load_mode=load_mode, workers=workers, noise=noise,
-                              force_controller=force_controller,
-                              trajectories=tuple(t.strip() for t in trajectories.split(",")),
-                              duration_s=duration)
+                              force_controller=force_controller, trajectories=trajs,
+                              optimisation_nominal=opt_nominal, duration_s=duration)
         if scenarios:
             names = tuple(s.strip() for s in scenarios.split(","))
             unknown = [n for n in names if n not in list_scenarios()]
             if unknown:
                 raise ConfigError(f"unknown scenarios {unknown}; known: {list_scenarios()}")
             opt.scenarios = names
-        if load_mode not in (None, "force_controller", "ideal"):
-            raise ConfigError("--load-mode must be force_controller or ideal")
         # validate presets in this process before starting workers
         from hydraulic_ftc.analysis.campaign import cases, iarc_options
 
         iarc_options(opt)
         todo = cases(opt)
+        if duration is not None:  # every trajectory must accept the length, before any run
+            from hydraulic_ftc import trajectories as trm
+
+            for t in sorted({c[1] for c in todo}):
+                try:
+                    trm.make(t, duration=duration)
+                except HftcError as e:
+                    hint = (" (the nominal optimisation run belongs to the default campaign; "
+                            "--trajectories chooses exactly the trajectories)"
+                            if t == "optimisation" and opt_nominal else "")
+                    raise ConfigError(f"--duration {duration:g}: {e}{hint}") from None
+        folder = OutputFolder(out, "campaign").acquire()  # checked before the runs
+    except HftcError as e:
+        _fail(str(e))
+        return
+    try:
         t0 = time.perf_counter()
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       console=err_console, transient=True) as progress:
@@ -214,16 +359,20 @@ def campaign(
 
             def tick(done, total, r):
                 progress.update(task, completed=done,
-                                description=f"{r['scenario']} / {r['trajectory']}")
+                                description=escape(f"{r['scenario']} / {r['trajectory']}"))
 
             results = run_campaign(opt, progress=tick)
         wall = time.perf_counter() - t0
-        files = write_report(results, opt, out, wall)
+        files = write_report(results, opt, out, wall, folder=folder)
     except HftcError as e:
+        folder.release()
         _fail(str(e))
         return
+    finally:
+        folder.release()
     by = {(r["scenario"], r["trajectory"]): r for r in results}
-    table = Table(title=f"RMS / max position error [mm] ({len(results)} runs, {wall:.0f} s)")
+    table = _Table(title=escape(f"RMS / max position error [mm] ({len(results)} runs, "
+                                f"{wall:.0f} s)"))
     table.add_column("fault")
     for t in opt.trajectories:
         table.add_column(f"{t} ours", justify="right")
@@ -244,12 +393,14 @@ def campaign(
                        f"{th['max'].get(t, {}).get(key, float('nan')):.2f}")
         table.add_row(*row)
     console.print(table)
+    for r in results:
+        for w in r.get("warnings", []):
+            err_console.print(f"[yellow]warning:[/] {escape(w)}")
     failed = [r for r in results if "error" in r]
     for r in failed:
-        err_console.print(f"[yellow]run failed:[/] {r['scenario']} / {r['trajectory']}: "
-                          f"{r['error']}")
-    for path in files.values():
-        console.print(f"  wrote {path}")
+        err_console.print(f"[yellow]run failed:[/] {escape(r['scenario'])} / "
+                          f"{escape(r['trajectory'])}: {escape(r['error'])}")
+    _wrote(files.values())
 
 
 @app.command("show-bench")

@@ -30,7 +30,8 @@ def register(app: typer.Typer) -> None:
         bench: Annotated[
             Path | None, typer.Option(help="bench TOML (default: AAU bench)")
         ] = None,
-        out: Annotated[Path, typer.Option(help="output folder")] = Path("results/linear"),
+        out: Annotated[str, typer.Option(
+            help="output folder: new, empty or a previous linear result")] = "results/linear",
     ) -> None:
         """Linearise the bench, natural frequencies, design/check the load force controller;
         write figures and linear_summary.md/json to OUT."""
@@ -38,18 +39,30 @@ def register(app: typer.Typer) -> None:
 
         from hydraulic_ftc.analysis.linear_report import write_linear_report
         from hydraulic_ftc.config import load_bench
+        from hydraulic_ftc.interrupts import Interrupted, handle_signals
+        from hydraulic_ftc.outputs import OutputFolder
 
         console = Console()
         err = Console(stderr=True)
+        folder = None
         try:
-            b = load_bench(bench)
-            with console.status("linear analysis and force-controller design ..."), \
-                    warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                res = write_linear_report(b, out)
+            with handle_signals():
+                try:
+                    b = load_bench(bench)
+                    folder = OutputFolder(out, "linear").acquire()  # checked before the work
+                    with console.status("linear analysis and force-controller design ..."), \
+                            warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        res = write_linear_report(b, out, folder=folder)
+                finally:
+                    if folder is not None:
+                        folder.release()
         except HftcError as e:
             err.print(f"[bold red]error:[/] {escape(str(e))}")
             raise typer.Exit(2) from None
+        except KeyboardInterrupt as e:
+            err.print("[bold red]error:[/] interrupted; nothing was written")
+            raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
         s = res["summary"]
         nf = s["natural_frequencies"]
         op = s["operating_point"]["test"]

@@ -30,6 +30,8 @@ RESUME = typer.Option(help="continue from this checkpoint (its problem and seed 
 DURATION = typer.Option(help="shorten each run to this many seconds (quick try)")
 COST = typer.Option(help="gain cost: acceleration (8.2) | velocity (D.2) | position "
                          "(RMS errors on the optimisation trajectory)")
+OUT_HELP = ("output folder: new, empty or a previous tune result (its checkpoint.pkl is "
+            "updated every generation)")
 NOISE = typer.Option(help="sensor noise in the tuning runs (ch. 8 tunes without)")
 
 
@@ -48,22 +50,54 @@ def _progress(console: Console, total: int):
 
 
 def _run(problem, generations, population, seed, workers, scheduler, out, resume) -> None:
+    from hydraulic_ftc.interrupts import handle_signals
+
+    try:
+        with handle_signals():
+            _run_tune(problem, generations, population, seed, workers, scheduler, out, resume)
+    except KeyboardInterrupt as e:
+        from hydraulic_ftc.interrupts import Interrupted
+
+        ck = Path(out) / "checkpoint.pkl"
+        msg = (f"interrupted; the worker processes were stopped; continue with --resume {ck}"
+               if ck.exists() else "interrupted; the worker processes were stopped")
+        Console(stderr=True).print(f"[bold red]error:[/] {escape(msg)}")
+        raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
+
+
+def _run_tune(problem, generations, population, seed, workers, scheduler, out, resume) -> None:
+    from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.outputs import OutputFolder
     from hydraulic_ftc.tuning.ga import GaOptions, load_checkpoint, make_evaluator
     from hydraulic_ftc.tuning.report import tune
 
     console = Console()
     err = Console(stderr=True)
+    folder = None
+    ev = None
     try:
+        if workers is not None and workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}")
+        if seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {seed}")
         opts = GaOptions(generations=generations, population=population, seed=seed)
         opts.validate()
         if resume is not None:
-            state = load_checkpoint(resume)
+            state = load_checkpoint(resume)  # verified before it is unpickled
             problem = state["problem"]
-            err.print(f"resuming {resume}: {len(state['history'])} generations done; the "
+            done = len(state["history"])
+            if generations < done:
+                raise ConfigError(f"--generations {generations} is fewer than the {done} "
+                                  f"generations {resume} has done; give the new total "
+                                  f"(>= {done})")
+            err.print(f"resuming {escape(str(resume))}: {done} generations done; the "
                       "checkpoint's problem, population and seed are used")
         problem.validate()
+        folder = OutputFolder(out, "tune").acquire()  # checked and locked before the GA
         ev = make_evaluator(workers, scheduler)
     except HftcError as e:
+        if folder is not None:
+            folder.release()
         _fail(str(e))
         return
     try:
@@ -72,31 +106,30 @@ def _run(problem, generations, population, seed, workers, scheduler, out, resume
                             "(a fresh kernel cache compiles once)"):
                 ev.warm()
             result, files = tune(problem, opts, ev, out, resume=resume,
-                                 progress=_progress(err, generations))
+                                 progress=_progress(err, generations), folder=folder)
     except HftcError as e:
+        folder.release()
         _fail(str(e))
         return
-    except KeyboardInterrupt:
-        ck = Path(out) / "checkpoint.pkl"
-        _fail(f"interrupted; continue with --resume {ck}" if ck.exists() else "interrupted")
-        return
-    t = Table(title=f"best {problem.kind} ({problem.cost_name} = {result.best_cost:.5g} "
-                    f"{problem.cost_unit})")
+    finally:
+        folder.release()
+    t = Table(title=escape(f"best {problem.kind} ({problem.cost_name} = {result.best_cost:.5g} "
+                           f"{problem.cost_unit})"))
     t.add_column("variable")
     t.add_column("normalised", justify="right")
     t.add_column("SI", justify="right")
     for v, x in zip(problem.variables(), result.best_x, strict=True):
-        t.add_row(v.name, f"{x:.4g}", f"{v.si(x):.4g}")
+        t.add_row(escape(v.name), f"{x:.4g}", f"{v.si(x):.4g}")
     console.print(t)
     console.print(f"{result.evaluations} evaluations in {result.wall_s:.1f} s "
                   f"({result.evaluator}, {result.n_workers} worker(s))")
     for p in files.values():
-        console.print(f"  wrote {p}")
+        console.print(f"  wrote {escape(str(p))}")
 
 
 def register(app: typer.Typer) -> None:
     """Add the ``tune`` sub-app (gains, estimator, sensitivity) to ``app``."""
-    tune_app = typer.Typer(no_args_is_help=True, add_completion=False,
+    tune_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None,
                            help="GA tuning of the IARC gains and estimator (thesis ch. 8, "
                                 "app. D), sensitivity analysis (D.2.1).")
     app.add_typer(tune_app, name="tune")
@@ -108,7 +141,7 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, SEED] = 0,
         workers: Annotated[int | None, WORKERS] = None,
         scheduler: Annotated[str | None, SCHEDULER] = None,
-        out: Annotated[Path, typer.Option(help="output folder")] = Path("results/tune_gains"),
+        out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_gains",
         resume: Annotated[Path | None, RESUME] = None,
         duration: Annotated[float | None, DURATION] = None,
         ranges: Annotated[str, typer.Option(
@@ -142,8 +175,7 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, SEED] = 0,
         workers: Annotated[int | None, WORKERS] = None,
         scheduler: Annotated[str | None, SCHEDULER] = None,
-        out: Annotated[Path, typer.Option(help="output folder")] = Path(
-            "results/tune_estimator"),
+        out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_estimator",
         resume: Annotated[Path | None, RESUME] = None,
         duration: Annotated[float | None, DURATION] = None,
         gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "tuned",
@@ -174,11 +206,15 @@ def register(app: typer.Typer) -> None:
         duration: Annotated[float | None, DURATION] = None,
         noise: Annotated[bool, NOISE] = False,
         cost: Annotated[str, COST] = "acceleration",
-        out: Annotated[Path, typer.Option(help="output folder")] = Path(
+        out: Annotated[str, typer.Option(
+            help="output folder: new, empty or a previous sensitivity result")] = (
             "results/tune_sensitivity"),
     ) -> None:
         """Cost (8.2) change for +-delta on each parameter range and eps2, eps3 (D.2.1)."""
         from hydraulic_ftc.config.iarc import load_gains
+        from hydraulic_ftc.errors import ConfigError
+        from hydraulic_ftc.interrupts import Interrupted, handle_signals
+        from hydraulic_ftc.outputs import OutputFolder
         from hydraulic_ftc.tuning.ga import make_evaluator
         from hydraulic_ftc.tuning.problems import GainProblem
         from hydraulic_ftc.tuning.sensitivity import sensitivity as run_sens
@@ -186,27 +222,40 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         err = Console(stderr=True)
+        folder = None
         try:
-            g = load_gains(gains)
-            problem = GainProblem(ranges=ranges, estimator=estimator, noise=noise,
-                                  duration=duration, cost=cost)
-            problem.validate()
-            ev = make_evaluator(workers, scheduler)
-            with ev:
-                with err.status("evaluating 19 runs"):
-                    doc = run_sens(problem, g, delta, ev)
-            files = write_sensitivity(doc, out)
+            with handle_signals():
+                try:
+                    if workers is not None and workers < 1:
+                        raise ConfigError(f"--workers must be >= 1, got {workers}")
+                    g = load_gains(gains)
+                    problem = GainProblem(ranges=ranges, estimator=estimator, noise=noise,
+                                          duration=duration, cost=cost)
+                    problem.validate()
+                    folder = OutputFolder(out, "tune sensitivity").acquire()
+                    ev = make_evaluator(workers, scheduler)
+                    with ev:
+                        with err.status("evaluating 19 runs"):
+                            doc = run_sens(problem, g, delta, ev)
+                    files = write_sensitivity(doc, out, folder=folder)
+                finally:
+                    if folder is not None:
+                        folder.release()
         except HftcError as e:
             _fail(str(e))
             return
-        t = Table(title=f"cost change [%] (base {doc['base']['cost']:.5g} "
-                        f"{doc['cost']['unit']})")
+        except KeyboardInterrupt as e:
+            err.print("[bold red]error:[/] interrupted; the worker processes were stopped, "
+                      "nothing was written")
+            raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
+        t = Table(title=escape(f"cost change [%] (base {doc['base']['cost']:.5g} "
+                               f"{doc['cost']['unit']})"))
         t.add_column("parameter")
         t.add_column(f"+{100 * delta:g} %", justify="right")
         t.add_column(f"-{100 * delta:g} %", justify="right")
         for r in doc["ranges"] + doc["eps"]:
-            t.add_row(r["label"], f"{r['plus_change_pct']:+.2f}",
+            t.add_row(escape(r["label"]), f"{r['plus_change_pct']:+.2f}",
                       f"{r['minus_change_pct']:+.2f}")
         console.print(t)
         for p in files.values():
-            console.print(f"  wrote {p}")
+            console.print(f"  wrote {escape(str(p))}")

@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -102,10 +100,10 @@ def iarc_options(opt: CampaignOptions):
 
 def _preset(name: str) -> str:
     from hydraulic_ftc.config.iarc import PRESET_DIR
+    from hydraulic_ftc.config.loader import is_path
 
-    p = Path(name)
-    if p.suffix == ".toml" or p.exists():
-        return str(p)
+    if is_path(name):  # the name/path rule of config.loader.is_path
+        return str(name)
     return str(PRESET_DIR / f"estimator_{name}.toml")
 
 
@@ -295,13 +293,18 @@ def run_case(args) -> dict:
         "metrics": case_metrics(res, sc),
         "series": _decimated(res, sc),
         "iarc": res.meta.get("iarc", {}),
+        "warnings": res.meta.get("warnings", []),
     }
 
 
 def run_campaign(opt: CampaignOptions, progress=None) -> list[dict]:
     """All cases in parallel (local processes); ``progress(done, total, case)`` per case."""
     todo = cases(opt)
-    workers = opt.workers or os.cpu_count() or 1
+    if opt.workers is not None and (not isinstance(opt.workers, int) or opt.workers < 1):
+        from hydraulic_ftc.errors import ConfigError
+
+        raise ConfigError(f"workers must be an integer >= 1, got {opt.workers}")
+    workers = min(opt.workers or os.cpu_count() or 1, max(len(todo), 1))
     results = []
     if workers == 1:
         for c in todo:
@@ -309,12 +312,19 @@ def run_campaign(opt: CampaignOptions, progress=None) -> list[dict]:
             if progress:
                 progress(len(results), len(todo), results[-1])
     else:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
+        from hydraulic_ftc.interrupts import terminate_pool, worker_signals
+
+        ex = ProcessPoolExecutor(max_workers=workers, initializer=worker_signals)
+        try:
             futs = [ex.submit(run_case, (*c, opt)) for c in todo]
             for f in as_completed(futs):
                 results.append(f.result())
                 if progress:
                     progress(len(results), len(todo), results[-1])
+        except BaseException:  # an interrupt or a failed case: stop the workers now
+            terminate_pool(ex)
+            raise
+        ex.shutdown(wait=True)
     order = {c: i for i, c in enumerate(todo)}
     results.sort(key=lambda r: order[(r["scenario"], r["trajectory"])])
     return results
@@ -330,16 +340,24 @@ def _fmt(v, nd=2):
 
 
 def write_report(results: list[dict], opt: CampaignOptions, outdir: str | Path,
-                 wall_s: float) -> dict[str, Path]:
-    """campaign.json, report.md, report.html and figures/ into ``outdir`` (atomically)."""
+                 wall_s: float, folder=None) -> dict[str, Path]:
+    """campaign.json, report.md, report.html and figures/ into ``outdir`` (atomically).
+
+    Through :class:`hydraulic_ftc.outputs.OutputFolder`: ``outdir`` must be new, empty or a
+    previous campaign result; only the campaign's own files are replaced, nothing else in
+    the folder is touched. ``folder``: an OutputFolder already acquired (the CLI checks and
+    locks it before the runs).
+    """
     import markdown
 
     from hydraulic_ftc.analysis import campaign_plots as cplots
+    from hydraulic_ftc.outputs import OutputFolder
+    from hydraulic_ftc.sim.result import _settings_json
 
-    outdir = Path(outdir)
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-campaign-", dir=outdir.parent))
+    own = folder is None
+    fo = folder or OutputFolder(outdir, "campaign", option="outdir").acquire()
     try:
+        tmp = fo.staging
         figs = tmp / "figures"
         figs.mkdir()
         by = {(r["scenario"], r["trajectory"]): r for r in results}
@@ -356,24 +374,24 @@ def write_report(results: list[dict], opt: CampaignOptions, outdir: str | Path,
         summary_fig = cplots.plot_table(ok, THESIS_TABLE_11_2, TABLE_COLUMNS,
                                         figs / "table_11_2.png")
         doc = _campaign_json(results, opt, wall_s)
-        (tmp / "campaign.json").write_text(json.dumps(doc, indent=2))
+        (tmp / "campaign.json").write_text(json.dumps(_settings_json(doc), indent=2,
+                                                      allow_nan=False), encoding="utf-8")
         md = _markdown(results, opt, doc, fig_files, summary_fig, wall_s)
-        (tmp / "report.md").write_text(md)
+        (tmp / "report.md").write_text(md, encoding="utf-8")
         html_body = markdown.markdown(md, extensions=["tables"])
         (tmp / "report.html").write_text(
             "<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc campaign"
             "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
             "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
             "text-align:right}img{max-width:100%}</style></head><body>"
-            + html_body + "</body></html>")
-        if outdir.exists():
-            shutil.rmtree(outdir)
-        tmp.rename(outdir)
+            + html_body + "</body></html>", encoding="utf-8")
+        fo.commit()
+        outdir = fo.path
         return {"report": outdir / "report.md", "html": outdir / "report.html",
                 "json": outdir / "campaign.json"}
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    finally:
+        if own:
+            fo.release()
 
 
 def _campaign_json(results, opt, wall_s) -> dict:

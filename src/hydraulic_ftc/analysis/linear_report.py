@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -483,18 +480,22 @@ def _markdown(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_linear_report(bench: Bench, outdir: str | Path) -> dict:
+def write_linear_report(bench: Bench, outdir: str | Path, folder=None) -> dict:
     """Write the linear-analysis figures and summary of ``bench`` to ``outdir``.
 
     Returns ``{"summary": <dict as in linear_summary.json>, "files": {name: Path}}``.
-    The report is built in a temporary sibling folder and its files are moved into
-    ``outdir`` only once all of them are written (other files in ``outdir`` are kept).
+    Through :class:`hydraulic_ftc.outputs.OutputFolder` (command ``linear``): ``outdir``
+    must be new, empty or a previous ``linear`` result; the report is built in a temporary
+    sibling folder and moved in once complete; other files in ``outdir`` are kept.
+    ``folder``: an OutputFolder already acquired (the CLI checks it before the analysis).
     """
-    outdir = Path(outdir)
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    s, d = analyse(bench)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=outdir.parent))
+    from hydraulic_ftc.outputs import OutputFolder
+
+    own = folder is None
+    fo = folder or OutputFolder(outdir, "linear", option="outdir").acquire()
     try:
+        s, d = analyse(bench)
+        tmp = fo.staging
         files = {}
         files["natural_frequency"] = fig_natural_frequency(
             bench, tmp / "natural_frequency.png", d["curves"], d["eig"])
@@ -519,14 +520,10 @@ def write_linear_report(bench: Bench, outdir: str | Path) -> dict:
         (tmp / "linear_summary.json").write_text(json.dumps(_clean(s), indent=2))
         (tmp / "linear_summary.md").write_text(_markdown(s))
         names = [p.name for p in files.values()] + ["linear_summary.json", "linear_summary.md"]
-        # all files are complete: move them in (each os.replace is atomic); only the
-        # report's own files in outdir are replaced, anything else there is left alone
-        outdir.mkdir(parents=True, exist_ok=True)
-        for n in names:
-            os.replace(tmp / n, outdir / n)
-        tmp.rmdir()
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        fo.commit()
+        outdir = fo.path
+    finally:
+        if own:
+            fo.release()
     out = {n.rsplit(".", 1)[0] if n.endswith(".png") else n: outdir / n for n in names}
     return {"summary": _clean(s), "files": out}

@@ -7,24 +7,35 @@ Every model forbids unknown keys, so a typo in a TOML file is an error, not a si
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+# strict: a string such as "80.0" or "yes" is not converted; NaN and infinity are refused
+STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+# an item of a list/tuple field (TOML arrays are lists; the container itself is lax)
+StrictFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Unknown keys, strings for numbers, NaN and infinity are refused. Upper bounds are
+    generous plausibility limits (an order of magnitude or more beyond any servo bench);
+    they keep every derived quantity finite."""
+
+    model_config = STRICT
 
 
 class Cylinder(_Strict):
     """A differential cylinder: piston side is chamber 1 (3), rod side chamber 2 (4)."""
 
-    piston_diameter_mm: float = Field(gt=0, description="piston diameter [mm] (1.2)")
-    rod_diameter_mm: float = Field(gt=0, description="rod diameter [mm] (1.2)")
-    stroke_mm: float = Field(gt=0, description="full stroke [mm] (1.2)")
+    piston_diameter_mm: float = Field(gt=0, le=2000, description="piston diameter [mm] (1.2)")
+    rod_diameter_mm: float = Field(gt=0, le=2000, description="rod diameter [mm] (1.2)")
+    stroke_mm: float = Field(gt=0, le=1e4, description="full stroke [mm] (1.2)")
     dead_volume_piston_l: float = Field(
-        gt=0, description="hose + end dead volume on the piston side [L]; chosen (5.6)"
+        gt=0, le=1e3, description="hose + end dead volume on the piston side [L]; chosen (5.6)"
     )
     dead_volume_rod_l: float = Field(
-        gt=0, description="hose + end dead volume on the rod side [L]; chosen (5.7)"
+        gt=0, le=1e3, description="hose + end dead volume on the rod side [L]; chosen (5.7)"
     )
 
     @model_validator(mode="after")
@@ -40,29 +51,32 @@ class Cylinder(_Strict):
 class Valve(_Strict):
     """MOOG D633 servo valve: orifice flow (5.16)-(5.20), 2nd-order spool (5.21)."""
 
-    rated_flow_l_min: float = Field(gt=0, description="rated flow Q_N [L/min] (5.18)")
-    rated_pressure_drop_bar: float = Field(gt=0, description="rated drop p_N [bar] (5.18)")
-    natural_frequency_rad_s: float = Field(gt=0, description="spool omega_n [rad/s] (5.21)")
-    damping: float = Field(gt=0, description="spool damping ratio zeta [-] (5.21); chosen")
+    rated_flow_l_min: float = Field(gt=0, le=1e5, description="rated flow Q_N [L/min] (5.18)")
+    rated_pressure_drop_bar: float = Field(gt=0, le=1e3, description="rated drop p_N [bar] (5.18)")
+    natural_frequency_rad_s: float = Field(gt=0, le=1e5, description="spool omega_n [rad/s] (5.21)")
+    damping: float = Field(gt=0, le=100, description="spool damping ratio zeta [-] (5.21); chosen")
     leakage_l_min: float = Field(
-        ge=0, description="nominal internal valve leakage [L/min] at leakage_ref_bar (C.2.1)"
+        ge=0, le=1e3,
+        description="nominal internal valve leakage [L/min] at leakage_ref_bar (C.2.1)"
     )
-    leakage_ref_bar: float = Field(gt=0, description="pressure of the leakage rating [bar]")
+    leakage_ref_bar: float = Field(gt=0, le=1e3, description="pressure of the leakage rating [bar]")
 
 
 class Fluid(_Strict):
     """Oil with entrained air, (5.12)-(5.15)."""
 
-    bulk_modulus_bar: float = Field(gt=0, description="pure-oil bulk modulus beta_F [bar] (5.12)")
+    bulk_modulus_bar: float = Field(gt=0, le=1e5,
+        description="pure-oil bulk modulus beta_F [bar] (5.12)")
     air_ratio: float = Field(
         ge=0, le=0.05, description="free air at atmospheric pressure eps_A0 [-] (5.15)"
     )
-    adiabatic_constant: float = Field(gt=1, description="c_ad of air [-] (5.13)")
-    density_kg_m3: float = Field(gt=0, description="oil density [kg/m3]; chosen")
+    adiabatic_constant: float = Field(gt=1, le=10, description="c_ad of air [-] (5.13)")
+    density_kg_m3: float = Field(gt=0, le=1e5, description="oil density [kg/m3]; chosen")
     discharge_coefficient: float = Field(gt=0, le=1, description="C_d of leak orifices (5.9)")
-    atmospheric_pressure_bar: float = Field(gt=0, description="p_atm, absolute [bar] (5.14)")
+    atmospheric_pressure_bar: float = Field(gt=0, le=10, description="p_atm, absolute [bar] (5.14)")
     laminar_transition_bar: float = Field(
-        gt=0, description="orifice regularisation pressure drop [bar]; chosen (see docs/model.md)"
+        gt=0, le=100,
+        description="orifice regularisation pressure drop [bar]; chosen (see docs/model.md)"
     )
     cavitation_air_floor: float = Field(
         ge=0, le=1e-3, description="minimum air ratio used for cavitation [-]; chosen"
@@ -72,17 +86,21 @@ class Fluid(_Strict):
 class Mechanics(_Strict):
     """Moving mass and friction of the rod assembly, (5.1)-(5.3)."""
 
-    moving_mass_kg: float = Field(gt=0, description="M_eq of rod, pistons, seals [kg] (app. C)")
-    viscous_friction_ns_m: float = Field(ge=0, description="B [Ns/m] (5.3)")
-    coulomb_friction_n: float = Field(ge=0, description="F_c [N] (5.3)")
-    coulomb_velocity_mm_s: float = Field(gt=0, description="k_c of tanh(v/k_c) [mm/s] (5.3)")
-    end_stop_stiffness_n_m: float = Field(gt=0, description="end-stop spring [N/m]; chosen")
-    end_stop_damping_ns_m: float = Field(ge=0, description="end-stop damper [Ns/m]; chosen")
+    moving_mass_kg: float = Field(gt=0, le=1e6,
+        description="M_eq of rod, pistons, seals [kg] (app. C)")
+    viscous_friction_ns_m: float = Field(ge=0, le=1e8, description="B [Ns/m] (5.3)")
+    coulomb_friction_n: float = Field(ge=0, le=1e7, description="F_c [N] (5.3)")
+    coulomb_velocity_mm_s: float = Field(gt=0, le=1e4,
+        description="k_c of tanh(v/k_c) [mm/s] (5.3)")
+    end_stop_stiffness_n_m: float = Field(gt=0, le=1e12,
+        description="end-stop spring [N/m]; chosen")
+    end_stop_damping_ns_m: float = Field(ge=0, le=1e10,
+        description="end-stop damper [Ns/m]; chosen")
 
 
 class Supply(_Strict):
     supply_pressure_bar: float = Field(gt=0, le=400, description="p_s [bar] (1.2)")
-    tank_pressure_bar: float = Field(ge=0, description="p_t, gauge [bar]; chosen")
+    tank_pressure_bar: float = Field(ge=0, le=400, description="p_t, gauge [bar]; chosen")
 
     @model_validator(mode="after")
     def _tank_below_supply(self) -> Supply:
@@ -94,27 +112,30 @@ class Supply(_Strict):
 class Leakage(_Strict):
     """Fault leakage orifices on the test cylinder (5.9)-(5.11); zero = needle valves closed."""
 
-    internal_area_mm2: float = Field(ge=0, description="A_LeakInt [mm2] (5.9)")
-    external_1_area_mm2: float = Field(ge=0, description="A_LeakExt1 [mm2] (5.10)")
-    external_2_area_mm2: float = Field(ge=0, description="A_LeakExt2 [mm2] (5.11)")
+    internal_area_mm2: float = Field(ge=0, le=100, description="A_LeakInt [mm2] (5.9)")
+    external_1_area_mm2: float = Field(ge=0, le=100, description="A_LeakExt1 [mm2] (5.10)")
+    external_2_area_mm2: float = Field(ge=0, le=100, description="A_LeakExt2 [mm2] (5.11)")
 
 
 class Sensors(_Strict):
     """Measurement model of ch. 10 and 11 (intro), app. E.2.1."""
 
-    sample_rate_hz: float = Field(gt=0, description="control/sampling rate [Hz] (10)")
-    position_sigma_mm: float = Field(ge=0, description="position noise sigma [mm] (11)")
-    velocity_sigma_mm_s: float = Field(ge=0, description="velocity noise sigma [mm/s] (11)")
-    test_pressure_sigma_bar: float = Field(ge=0, description="p1, p2 noise sigma [bar] (11)")
-    load_pressure_sigma_bar: float = Field(ge=0, description="p3, p4 noise sigma [bar] (11)")
+    sample_rate_hz: float = Field(gt=0, le=1e6, description="control/sampling rate [Hz] (10)")
+    position_sigma_mm: float = Field(ge=0, le=1e3, description="position noise sigma [mm] (11)")
+    velocity_sigma_mm_s: float = Field(ge=0, le=1e5, description="velocity noise sigma [mm/s] (11)")
+    test_pressure_sigma_bar: float = Field(ge=0, le=1e3,
+        description="p1, p2 noise sigma [bar] (11)")
+    load_pressure_sigma_bar: float = Field(ge=0, le=1e3,
+        description="p3, p4 noise sigma [bar] (11)")
     pressure_rise_time_ms: float = Field(
-        ge=0, description="10-90 % rise time of the pressure sensor lag [ms] (10)"
+        ge=0, le=1e4, description="10-90 % rise time of the pressure sensor lag [ms] (10)"
     )
     control_delay_samples: int = Field(ge=0, le=10, description="command delay [samples] (10)")
     velocity_from_position: bool = Field(
         description="derive velocity from filtered, differentiated position (E.2.1)"
     )
-    velocity_filter_hz: tuple[float, float] = Field(
+    velocity_filter_hz: tuple[StrictFloat, StrictFloat] = Field(
+        strict=False,
         description="the two low-pass corner frequencies of the differentiator [Hz] (E.2.1)"
     )
 

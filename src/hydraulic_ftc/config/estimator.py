@@ -17,19 +17,21 @@ from pathlib import Path
 from typing import Annotated, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
+from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.loader import DATA_DIR, load_model
 
 PRESETS_DIR = DATA_DIR / "presets"
 DEFAULT_ESTIMATOR = PRESETS_DIR / "estimator_table_8_3.toml"
 
 _PosFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-_PosOrInf = Annotated[float, Field(gt=0)]  # NaN fails gt=0; inf means "no limit"
+# NaN fails gt=0; inf means "no limit"
+_PosOrInf = Annotated[float, Field(gt=0, allow_inf_nan=True)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT  # no string conversion; NaN refused; inf only where allowed
 
 
 class RlsArrays(NamedTuple):
@@ -48,7 +50,8 @@ class _Rls(_Strict):
 
     nu: float = Field(ge=0, allow_inf_nan=False, description="normalisation factor ν [-] (7.87)")
     alpha: float = Field(ge=0, allow_inf_nan=False, description="forgetting factor α [1/s] (7.88)")
-    rho_max: float = Field(gt=0, description="maximum eigenvalue ρ_M of Γ (7.91); inf = off")
+    rho_max: float = Field(gt=0, allow_inf_nan=True,
+        description="maximum eigenvalue ρ_M of Γ (7.91); inf = off")
     rho_min: float = Field(
         ge=0, allow_inf_nan=False, description="covariance-reset eigenvalue ρ_l of Γ (7.90)"
     )

@@ -10,9 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
-from hydraulic_ftc.config.loader import DATA_DIR, load_model
+from hydraulic_ftc.config.bench import STRICT, StrictFloat
+from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
 
 PRESET_DIR = DATA_DIR / "presets"
 BAR = 1e5
@@ -23,7 +24,7 @@ THETA_UNITS = ("kg", "Ns/m", "N", "N", "1/Pa", "m3/s", "m3/s")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT  # no string conversion, no NaN / infinity (config.bench)
 
 
 class Gains(_Strict):
@@ -46,15 +47,15 @@ class Bounds(_Strict):
     """[min, max] of each uncertain parameter (tables 8.1 / 9.1), in the thesis's units."""
 
     name: str = "ranges"
-    mass_kg: tuple[float, float]
-    viscous_ns_m: tuple[float, float]
-    coulomb_n: tuple[float, float]
-    d1n_n: tuple[float, float]
-    bulk_modulus_bar: tuple[float, float] = Field(
+    mass_kg: tuple[StrictFloat, StrictFloat] = Field(strict=False)
+    viscous_ns_m: tuple[StrictFloat, StrictFloat] = Field(strict=False)
+    coulomb_n: tuple[StrictFloat, StrictFloat] = Field(strict=False)
+    d1n_n: tuple[StrictFloat, StrictFloat] = Field(strict=False)
+    bulk_modulus_bar: tuple[StrictFloat, StrictFloat] = Field(strict=False,
         description="[min, max] of beta [bar]; theta5 = 1/beta spans [1/max, 1/min]"
     )
-    d21n_l_min: tuple[float, float]
-    d22n_l_min: tuple[float, float]
+    d21n_l_min: tuple[StrictFloat, StrictFloat] = Field(strict=False)
+    d22n_l_min: tuple[StrictFloat, StrictFloat] = Field(strict=False)
 
     @model_validator(mode="after")
     def _ordered(self) -> Bounds:
@@ -140,9 +141,10 @@ class InitialEstimates(_Strict):
 
 
 def _preset_path(kind: str, name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
+    """A path if it has a suffix or a folder separator (config.loader.is_path), else the
+    shipped preset ``data/presets/KIND_NAME.toml`` (even if a file NAME exists here)."""
+    if is_path(name_or_path):
+        return Path(name_or_path)
     return PRESET_DIR / f"{kind}_{name_or_path}.toml"
 
 

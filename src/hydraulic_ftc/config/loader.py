@@ -39,13 +39,33 @@ def validate_dict(model: type[M], data: dict, source: str = "<dict>") -> M:
         raise ConfigError(format_validation_error(err, source)) from None
 
 
+def is_path(name_or_path: str | Path) -> bool:
+    """The rule for preset / scenario arguments: a *path* has a suffix (``x.toml``) or a
+    folder separator (``./x``, ``dir/x``); anything else is the *name* of a shipped preset,
+    even if a file or folder of that name exists in the working directory."""
+    if isinstance(name_or_path, Path):
+        return True
+    s = str(name_or_path)
+    return "/" in s or "\\" in s or Path(s).suffix != ""
+
+
 def read_toml(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
+        raise ConfigError(f"{path}: file not found" + (" (it is a folder)" if path.is_dir()
+                                                       else ""))
     try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}): TOML files must be "
+                          "UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
 

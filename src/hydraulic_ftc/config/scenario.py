@@ -13,11 +13,12 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from hydraulic_ftc import faults
+from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.iarc import InitialEstimates
-from hydraulic_ftc.config.loader import DATA_DIR, load_model
+from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
 from hydraulic_ftc.errors import ConfigError
 
 SCENARIO_DIR = DATA_DIR / "scenarios"
@@ -26,7 +27,7 @@ SCENARIO_DIR = DATA_DIR / "scenarios"
 class Signals(BaseModel):
     """Time profiles (see :mod:`hydraulic_ftc.faults`); a missing entry keeps its default."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
 
     emulated_mass_kg: faults.Profile | None = None  # added to the bench's own moving mass
     emulated_viscous_ns_m: faults.Profile | None = None  # added to the bench's B
@@ -53,13 +54,13 @@ _LIMITS = {  # field: (min, max) of any sampled value
 
 
 class Scenario(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
 
     name: str
     description: str = ""
     trajectory: str = Field(description="trajectory name (trajectories.TRAJECTORY_NAMES)")
     duration_s: float = Field(gt=0)
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=2**63 - 1)
     load_mode: Literal["force_controller", "ideal"] = "force_controller"
     initial_estimates: InitialEstimates
     signals: Signals = Signals()
@@ -92,9 +93,10 @@ class Scenario(BaseModel):
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
+    """A path if it has a suffix or a folder separator (config.loader.is_path), else the
+    shipped scenario ``data/scenarios/NAME.toml`` (even if a file NAME exists here)."""
+    if is_path(name_or_path):
+        return Path(name_or_path)
     return SCENARIO_DIR / f"{name_or_path}.toml"
 
 

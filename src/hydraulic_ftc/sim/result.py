@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -81,18 +80,22 @@ class Result:
         pq.write_table(table, path)
         return Path(path)
 
-    def save(self, outdir: str | Path, plot: bool = True) -> dict[str, Path]:
+    def save(self, outdir: str | Path, plot: bool = True, folder=None) -> dict[str, Path]:
         """Write ``timeseries.parquet``, ``summary.json`` and ``figure.png`` into ``outdir``.
 
-        Files are written to a temporary folder first and moved in at the end, so a failure
-        leaves nothing half-written.
+        Through :class:`hydraulic_ftc.outputs.OutputFolder`: ``outdir`` must be new, empty
+        or a previous ``simulate`` result (else :class:`~hydraulic_ftc.errors.ConfigError`);
+        files are written to a temporary folder and moved in at the end, so a failure leaves
+        nothing half-written; a previous run's ``figure.png`` goes when ``plot=False``.
+        ``folder``: an OutputFolder already acquired (the CLI checks it before the run).
         """
         from hydraulic_ftc.analysis.plots import plot_run
+        from hydraulic_ftc.outputs import OutputFolder
 
-        outdir = Path(outdir)
-        outdir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=outdir.parent))
+        own = folder is None
+        f = folder or OutputFolder(outdir, "simulate", option="outdir").acquire()
         try:
+            tmp = f.staging
             self.to_parquet(tmp / "timeseries.parquet")
             doc = {
                 "summary": self.summary(),
@@ -100,16 +103,35 @@ class Result:
                 "bench": self.bench.model_dump() if self.bench is not None else None,
                 "columns": {n: {"unit": u, "description": d} for n, u, _, d in rc.COLUMN_SPEC},
             }
-            (tmp / "summary.json").write_text(json.dumps(doc, indent=2))
+            (tmp / "summary.json").write_text(strict_json(doc), encoding="utf-8")
             if plot:
                 plot_run(self.as_dict(), tmp / "figure.png",
                          title=f"{self.meta.get('trajectory')} / {self.meta.get('controller')}")
-            outdir.mkdir(exist_ok=True)
-            written = {}
-            for f in tmp.iterdir():
-                dest = outdir / f.name
-                f.replace(dest)
-                written[f.name] = dest
-            return written
+            return f.commit()
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            if own:
+                f.release()
+
+
+def _settings_json(v):
+    """Settings may hold infinity ("no limit"): written as the strings "inf" / "-inf"."""
+    if isinstance(v, dict):
+        return {k: _settings_json(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_settings_json(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    return v
+
+
+def strict_json(doc: dict, results: tuple[str, ...] = ("summary",)) -> str:
+    """Valid JSON (no NaN / Infinity tokens): a non-finite value among the ``results``
+    sections is an error naming it; in settings it is written as a string."""
+    from hydraulic_ftc.errors import SimulationError
+
+    for sec in results:
+        for k, v in (doc.get(sec) or {}).items():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise SimulationError(f"result {k} is {v}: the run produced non-finite values; "
+                                      "nothing written")
+    return json.dumps(_settings_json(doc), indent=2, allow_nan=False)

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hydraulic_ftc import limits
 from hydraulic_ftc import trajectories as tr
 from hydraulic_ftc.config import Bench, load_bench
 from hydraulic_ftc.config.derived import (
@@ -139,8 +140,14 @@ def read_valve_csv(path: str | Path, t: np.ndarray) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: valve profile file not found")
-    with path.open(newline="") as fh:
-        rows = list(csv.reader(fh))
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}); CSV files must be "
+                          "UTF-8") from None
+    except (OSError, csv.Error) as e:
+        raise ConfigError(f"{path}: cannot read the valve CSV: {e}") from None
     if len(rows) < 2:
         raise ConfigError(f"{path}: needs a header and at least one row")
     header = [h.strip() for h in rows[0]]
@@ -207,10 +214,17 @@ def prepare(
         raise ConfigError(
             f"unknown controller {controller!r}; valid: {', '.join(CONTROLLER_IDS)}"
         )
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                             or not 0 <= int(seed) < 2**63):
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     sens = sensor_params(bench)
     dt = sens.dt
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
+    if duration is not None and not (isinstance(duration, (int, float)) and
+                                     math.isfinite(duration) and duration > 0):
         raise ConfigError(f"duration must be a positive number of seconds, got {duration}")
+    planned = _planned_duration(trajectory, duration)
+    if planned is not None:  # before any per-sample array exists
+        limits.check_memory(planned / dt + 1, dt, n_diag=ic.N_DIAG)
     if isinstance(trajectory, tr.Trajectory):
         traj = trajectory
         if duration is not None:
@@ -231,9 +245,12 @@ def prepare(
     ref = np.ascontiguousarray(np.column_stack([traj.x, traj.v, traj.a, traj.j]))
     inputs = dict(inputs or {})
     csched = np.zeros((n, ic.N_CSCHED))
+    warnings: list[str] = []
     if scenario is not None:
         inputs = _scenario_inputs(scenario, t, inputs, csched)
+        warnings += _events_after_end(scenario, float(t[-1]))
     sched = build_schedule(bench, t, inputs)
+    _check_total_mechanics(bench, sched, csched)
     u_profile = np.zeros((n, 2))
     if controller == "open_loop":
         if valve_profile is None:
@@ -253,6 +270,7 @@ def prepare(
         cp = baseline_params(p, gains or BaselineGains())
     elif ctrl_id == CTRL_IARC:
         iarc = iarc or IarcOptions()
+        _check_iarc_rates(iarc, dt)
         if iarc.initial is None:
             if scenario is None:
                 raise ConfigError("controller 'iarc' needs a scenario or initial estimates")
@@ -265,6 +283,8 @@ def prepare(
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
     n_sub = max(n_sub, required_substeps(bench, sched))
+    limits.check_memory(n, dt, n_diag=ic.N_DIAG if ctrl_id == CTRL_IARC else 0)
+    limits.check_work(n, n_sub, dt)
     s0 = initial_state(p, sched[0], traj.x[0])
     lag0 = np.zeros(6)
     lag_init(lag0, s0, sched[0])
@@ -283,6 +303,8 @@ def prepare(
         "scenario": scenario.name if scenario is not None else None,
         "load_mode": scenario.load_mode if scenario is not None else None,
     }
+    if warnings:
+        meta["warnings"] = warnings
     if ctrl_meta:
         meta["iarc"] = ctrl_meta
     if gains is not None or ctrl_id == CTRL_BASELINE:
@@ -315,6 +337,85 @@ def prepare(
     )
 
 
+def _planned_duration(trajectory, duration) -> float | None:
+    """Length [s] a run will have, known before the trajectory is built (None: unknown)."""
+    import inspect
+
+    if duration is not None:
+        return float(duration)
+    if isinstance(trajectory, tr.Trajectory):
+        return float(trajectory.duration)
+    if isinstance(trajectory, str):
+        key = trajectory.strip().lower()
+        key = getattr(tr, "_ALIASES", {}).get(key, key)
+        builder = getattr(tr, "_BUILDERS", {}).get(key)
+        if builder is not None:
+            par = inspect.signature(builder).parameters.get("duration")
+            if par is not None and isinstance(par.default, (int, float)):
+                return float(par.default)
+    return None
+
+
+def _check_iarc_rates(iarc: IarcOptions, dt: float) -> None:
+    """Filter corners of the IARC must lie below the Nyquist frequency of the sampling."""
+    from hydraulic_ftc.config.estimator import load_estimator
+
+    nyq = 0.5 / dt
+    est = iarc.estimator if iarc.estimator is not None else load_estimator()
+    fc = getattr(est, "cutoff_hz", None)
+    if fc is not None and not fc < nyq:
+        raise ConfigError(
+            f"estimator cutoff_hz = {fc:g} Hz must be below the Nyquist frequency "
+            f"{nyq:g} Hz (half the bench's sensors.sample_rate_hz)")
+    st = iarc.settings
+    for name in ("input_filter_hz", "pressure_filter_hz"):
+        v = getattr(st, name, None)
+        if v is not None and v > 0 and not v < nyq:
+            raise ConfigError(f"IARC {name} = {v:g} Hz must be below the Nyquist frequency "
+                              f"{nyq:g} Hz (half the bench's sensors.sample_rate_hz)")
+
+
+def _check_total_mechanics(bench: Bench, sched: np.ndarray, csched: np.ndarray) -> None:
+    """Bench mass / friction plus the emulated (or added) ones must stay physical."""
+    m = bench.mechanics
+    for what, own, field_, plant_col, ctrl_col, strict_pos in (
+        ("mass", m.moving_mass_kg, "moving_mass_kg", ix.S_M_ADD, ic.CS_M_EMU, True),
+        ("viscous friction", m.viscous_friction_ns_m, "viscous_friction_ns_m", ix.S_B_ADD,
+         ic.CS_B_EMU, False),
+        ("Coulomb friction", m.coulomb_friction_n, "coulomb_friction_n", ix.S_FC_ADD,
+         ic.CS_FC_EMU, False),
+    ):
+        for col, how in ((sched[:, plant_col], "added to the plant"),
+                         (csched[:, ctrl_col], "emulated by the load cylinder")):
+            total = own + float(np.min(col))
+            if (total <= 0) if strict_pos else (total < 0):
+                raise ConfigError(
+                    f"the total {what} (bench mechanics.{field_} = {own:g} plus the {how} "
+                    f"minimum {float(np.min(col)):g}) is {total:g}; it must be "
+                    f"{'positive' if strict_pos else 'non-negative'}: raise mechanics.{field_} "
+                    "or the scenario's emulated signal")
+
+
+def _events_after_end(sc: Scenario, t_end: float) -> list[str]:
+    """Warnings for scenario changes that lie after the end of the run (they never happen)."""
+    out = []
+    for name in type(sc.signals).model_fields:
+        prof = getattr(sc.signals, name)
+        if prof is None:
+            continue
+        times = [float(x) for x in (getattr(prof, "times", None) or [])]
+        for attr in ("t0", "t1"):
+            v = getattr(prof, attr, None)
+            if v is not None:
+                times.append(float(v))
+        late = [x for x in times if x > t_end]
+        if late:
+            out.append(f"scenario {sc.name!r}: signals.{name}: change(s) at t = "
+                       f"{', '.join(f'{x:g}' for x in late)} s lie after the end of the run "
+                       f"({t_end:g} s) and do not happen")
+    return out
+
+
 def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarray) -> dict:
     """Plant inputs (SI) and controller schedule from the scenario's signals."""
     sig = sc.sampled(t)
@@ -336,25 +437,93 @@ def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarr
     return out
 
 
-def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False) -> Result:
-    """Run the compiled kernel on a prepared problem (inputs are not modified)."""
+# sub-steps per chunk of the compiled loop: ~0.1 s of one core, so that a signal (Ctrl-C,
+# SIGTERM) is handled within a fraction of a second (interrupts.handle_signals)
+CHUNK_SUBSTEPS = 20_000
+
+
+def chunk_samples(n_sub: int, record_every: int, delay: int) -> int | None:
+    """Samples per call of the compiled kernel (a multiple of ``record_every``); None: one
+    call for the whole run.
+
+    Chunks reproduce the unchunked run bit for bit: the plant, sensor-lag, filter and
+    controller states are carried in their arrays, and the one command the kernel's delay
+    line holds across a chunk boundary (``delay`` <= 1, the bench's is 1) is passed as the
+    next chunk's initial command ``u0``. A longer delay line is internal to the kernel, so
+    such a run is not chunked (and cannot be interrupted before it ends).
+    """
+    if delay > 1:
+        return None
+    per = max(1, CHUNK_SUBSTEPS // max(n_sub, 1))
+    return max(record_every, (per // record_every) * record_every)
+
+
+def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False,
+                 on_chunk=None) -> Result:
+    """Run the compiled kernel on a prepared problem (inputs are not modified).
+
+    The kernel runs in chunks (:func:`chunk_samples`); between chunks Python handles
+    signals, so Ctrl-C / SIGTERM stop a long run promptly. ``on_chunk(done, total)`` is
+    called after every chunk (progress; an exception raised there stops the run).
+    """
     from hydraulic_ftc.sim.result import Result
 
     n = prep.ref.shape[0]
-    if record_every < 1:
-        raise ConfigError("record_every must be >= 1")
+    if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) \
+            or record_every < 1:
+        raise ConfigError("record_every must be an integer >= 1")
+    record_every = int(record_every)
     n_rec = (n + record_every - 1) // record_every
+    n_dcol = max(prep.n_diag, 1)
     rec = np.zeros((n_rec, rc.N_COLS))
-    rec_diag = np.zeros((n_rec, max(prep.n_diag, 1)))
+    rec_diag = np.zeros((n_rec, n_dcol))
     s = prep.s0.copy()
     lag = prep.lag0.copy()
     zv = prep.zv.copy()
     cs = prep.cs.copy()
-    done, status = run_kernel(
-        s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
-        prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt, prep.delay,
-        np.zeros(2), record_every, rec, rec_diag, prep.u_abort,
-    )
+    u0 = np.zeros(2)
+    size = chunk_samples(prep.n_sub, record_every, prep.delay)
+    if size is None or size >= n:
+        done, status = run_kernel(
+            s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
+            prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt,
+            prep.delay, u0, record_every, rec, rec_diag, prep.u_abort,
+        )
+        if on_chunk is not None:
+            on_chunk(int(done), n)
+    else:
+        # every sample of a chunk is recorded into a scratch buffer (recording does not
+        # touch the state), then every record_every-th row is kept: the last row gives the
+        # command the delay line carries into the next chunk
+        buf = np.zeros((size, rc.N_COLS))
+        buf_diag = np.zeros((size, n_dcol))
+        done, status = 0, STATUS_OK
+        for k0 in range(0, n, size):
+            k1 = min(k0 + size, n)
+            sl = slice(k0, k1)
+            d, status = run_kernel(
+                s, lag, prep.p, prep.sched[sl], prep.ref[sl], prep.noise[sl], prep.sp,
+                prep.vb, prep.va, zv, prep.ctrl_id, prep.cp, cs, prep.u_profile[sl],
+                prep.csched[sl], prep.n_sub, prep.dt, prep.delay, u0, 1, buf, buf_diag,
+                prep.u_abort,
+            )
+            d = int(d)
+            if status == STATUS_ABORT:  # the kernel stops before recording that sample
+                buf[d - 1] = 0.0
+                buf_diag[d - 1] = 0.0
+            r0 = k0 // record_every
+            rows = (d + record_every - 1) // record_every
+            rec[r0:r0 + rows] = buf[:d:record_every]
+            rec_diag[r0:r0 + rows] = buf_diag[:d:record_every]
+            done = k0 + d
+            if status != STATUS_OK:
+                break
+            u0 = buf[d - 1, rc.C_UCMD:rc.C_UCMD + 2].copy()
+            if on_chunk is not None:
+                on_chunk(done, n)
+        # the kernel writes t = (local k) dt; the time of sample k is k dt, as unchunked
+        rows_done = (done + record_every - 1) // record_every
+        rec[:rows_done, rc.C_T] = (np.arange(rows_done) * record_every) * prep.dt
     meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
                 status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
     if status == STATUS_NONFINITE or (status == STATUS_ABORT and not allow_abort):

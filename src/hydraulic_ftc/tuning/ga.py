@@ -72,8 +72,19 @@ class SerialEvaluator:
         self.close()
 
 
+def _worker_init() -> None:
+    from hydraulic_ftc.interrupts import worker_signals
+
+    worker_signals()  # the parent handles SIGINT; SIGTERM ends the worker
+    _warm()
+
+
 class LocalEvaluator(SerialEvaluator):
-    """A pool of local worker processes, each warmed (kernel loaded) when it starts."""
+    """A pool of local worker processes, each warmed (kernel loaded) when it starts.
+
+    Leaving its ``with`` block by an exception (an interrupt) terminates the workers at
+    once instead of waiting for their running evaluations.
+    """
 
     name = "local"
 
@@ -82,7 +93,15 @@ class LocalEvaluator(SerialEvaluator):
         if n < 1:
             raise ConfigError(f"workers must be >= 1, got {workers}")
         self.n_workers = n
-        self._pool = ProcessPoolExecutor(max_workers=n, initializer=_warm)
+        self._pool = ProcessPoolExecutor(max_workers=n, initializer=_worker_init)
+
+    def __exit__(self, exc_type, *exc):
+        if exc_type is not None:
+            from hydraulic_ftc.interrupts import terminate_pool
+
+            terminate_pool(self._pool)
+        else:
+            self.close()
 
     def map(self, tasks: list) -> list[dict]:
         return list(self._pool.map(evaluate_task, tasks))
@@ -225,35 +244,132 @@ def _algorithm(problem, opt: GaOptions):
     return alg
 
 
+CHECKPOINT_MAGIC = b"HFTC-GA-CHECKPOINT\n"
+
+
+def checkpoint_key_path() -> Path:
+    """The per-user secret that signs checkpoints (``HFTC_CHECKPOINT_KEY`` overrides)."""
+    env = os.environ.get("HFTC_CHECKPOINT_KEY")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "hydraulic_ftc" / "checkpoint.key"
+
+
+def _checkpoint_key(create: bool) -> bytes | None:
+    import secrets
+
+    kp = checkpoint_key_path()
+    try:
+        key = kp.read_bytes()
+        if len(key) >= 32:
+            return key
+    except OSError:
+        pass
+    if not create:
+        return None
+    kp.parent.mkdir(parents=True, exist_ok=True)
+    key = secrets.token_bytes(32)
+    fd, tmp = tempfile.mkstemp(prefix=".key-", dir=kp.parent)
+    try:
+        os.fchmod(fd, 0o600)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(key)
+        try:  # never replace a key another process created meanwhile
+            os.link(tmp, kp)
+        except FileExistsError:
+            pass
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return kp.read_bytes()
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
-    """Write ``state`` with dill, atomically (temp file in the same folder, then rename)."""
+    """Write ``state`` atomically (temp file in the same folder, then rename).
+
+    Format: the line ``HFTC-GA-CHECKPOINT``, one line of JSON header (format version,
+    generations done, payload length, HMAC-SHA256 of the payload under the per-user key of
+    :func:`checkpoint_key_path`), then the dill payload. :func:`load_checkpoint` checks the
+    header and the HMAC *before* unpickling, so a checkpoint written by another user or
+    machine, or altered, is refused instead of run.
+    """
+    import hashlib
+    import hmac
+    import json
+
     import dill
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    payload = dill.dumps(state)
+    key = _checkpoint_key(create=True)
+    header = {"format": "hydraulic_ftc GA checkpoint", "version": CHECKPOINT_VERSION,
+              "generations": len(state.get("history", [])), "payload_bytes": len(payload),
+              "hmac_sha256": hmac.new(key, payload, hashlib.sha256).hexdigest()}
     fd, tmp = tempfile.mkstemp(prefix=".ckpt-", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            dill.dump(state, fh)
+            fh.write(CHECKPOINT_MAGIC)
+            fh.write(json.dumps(header).encode() + b"\n")
+            fh.write(payload)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def load_checkpoint(path: str | Path) -> dict:
-    import dill
+def read_checkpoint_header(path: str | Path) -> tuple[dict, bytes]:
+    """(header, payload) of a checkpoint, checked: format, version, length and HMAC.
+
+    Nothing is unpickled here. Raises :class:`ConfigError` naming what is wrong.
+    """
+    import hashlib
+    import hmac
+    import json
 
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: checkpoint not found")
+        raise ConfigError(f"--resume {path}: checkpoint not found")
     try:
-        with path.open("rb") as fh:
-            state = dill.load(fh)
+        data = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"--resume {path}: cannot read: {e.strerror}") from None
+    if not data.startswith(CHECKPOINT_MAGIC):
+        raise ConfigError(f"--resume {path}: not a hydraulic_ftc GA checkpoint (no "
+                          "HFTC-GA-CHECKPOINT header); nothing was loaded")
+    rest = data[len(CHECKPOINT_MAGIC):]
+    line, _, payload = rest.partition(b"\n")
+    try:
+        header = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise ConfigError(f"--resume {path}: damaged checkpoint header") from None
+    if not isinstance(header, dict) or header.get("version") != CHECKPOINT_VERSION:
+        raise ConfigError(f"--resume {path}: checkpoint format version "
+                          f"{header.get('version') if isinstance(header, dict) else '?'} "
+                          f"is not {CHECKPOINT_VERSION}")
+    if header.get("payload_bytes") != len(payload):
+        raise ConfigError(f"--resume {path}: truncated or damaged checkpoint")
+    key = _checkpoint_key(create=False)
+    mac = hmac.new(key, payload, hashlib.sha256).hexdigest() if key else ""
+    if not key or not hmac.compare_digest(mac, str(header.get("hmac_sha256", ""))):
+        raise ConfigError(
+            f"--resume {path}: the checkpoint's signature does not match this user's key "
+            f"({checkpoint_key_path()}); it was written elsewhere or altered, and is not "
+            "loaded (unpickling it could run arbitrary code)")
+    return header, payload
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint written by :func:`save_checkpoint` (verified before unpickling)."""
+    import dill
+
+    _, payload = read_checkpoint_header(path)
+    try:
+        state = dill.loads(payload)
     except Exception as e:
-        raise ConfigError(f"{path}: not a readable checkpoint: {e}") from None
+        raise ConfigError(f"--resume {path}: not a readable checkpoint: {e}") from None
     if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
-        raise ConfigError(f"{path}: not a hydraulic_ftc GA checkpoint (version "
+        raise ConfigError(f"--resume {path}: not a hydraulic_ftc GA checkpoint (version "
                           f"{CHECKPOINT_VERSION})")
     return state
 
@@ -289,6 +405,11 @@ def run_ga(problem=None, options: GaOptions | None = None, evaluator=None,
         history = state["history"]
         best = state["best"]
         options = GaOptions(**{**state["options"].__dict__, "generations": options.generations})
+        if options.generations < len(history):
+            raise ConfigError(
+                f"--generations {options.generations} is fewer than the {len(history)} "
+                f"generations the checkpoint {resume} has done; give the new total (>= "
+                f"{len(history)})")
     else:
         if problem is None:
             raise ConfigError("run_ga needs a problem (or resume=CHECKPOINT)")
@@ -337,6 +458,13 @@ def run_ga(problem=None, options: GaOptions | None = None, evaluator=None,
             })
         if progress is not None:
             progress(rec)
+    if checkpoint is not None and done_here == 0 and resume is not None \
+            and Path(checkpoint).resolve() != Path(resume).resolve():
+        # nothing left to run: the results still come with their checkpoint
+        save_checkpoint(Path(checkpoint), {
+            "version": CHECKPOINT_VERSION, "problem": problem, "options": options,
+            "algorithm": alg, "history": history, "best": best,
+        })
     pop = alg.pop
     return GaResult(
         problem=problem, options=options, history=history,

@@ -11,8 +11,6 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -49,37 +47,20 @@ def _comment(text: str) -> str:
     return "".join(f"# {line}\n".replace("#  \n", "#\n") for line in text.splitlines())
 
 
-def write_atomically(out: str | Path, files: dict[str, Any]) -> dict[str, Path]:
+def write_atomically(out: str | Path, files: dict[str, Any], command: str = "tune",
+                     keep: tuple[str, ...] = (), folder=None) -> dict[str, Path]:
     """Write ``files`` (name -> str | bytes | callable(path)) into ``out`` atomically.
 
-    Everything is written into a temporary folder next to ``out`` first; only when all
-    files exist are they moved into ``out`` (existing files of the same name are replaced,
-    others, such as a checkpoint, are kept).
+    Through :class:`hydraulic_ftc.outputs.OutputFolder`: ``out`` must be new, empty or a
+    previous result of ``command``; everything is written into a temporary folder next to
+    ``out`` first and moved in when complete; the command's own earlier files are replaced,
+    ``keep`` (a checkpoint written during the run) stays, nothing else is touched.
     """
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}-", dir=out.parent))
-    try:
-        for name, content in files.items():
-            p = tmp / name
-            if callable(content):
-                content(p)
-            elif isinstance(content, bytes):
-                p.write_bytes(content)
-            else:
-                p.write_text(content)
-        out.mkdir(parents=True, exist_ok=True)
-        written = {}
-        for name in files:
-            (tmp / name).replace(out / name)
-            written[name] = out / name
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    from hydraulic_ftc.outputs import write_files
+
+    return write_files(out, command, files, keep=keep, folder=folder)
 
 
-# ------------------------------------------------------------------------------------------
-# plots
 # ------------------------------------------------------------------------------------------
 
 
@@ -293,11 +274,28 @@ def comparisons_for(problem) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def tune(problem, options, evaluator, out: str | Path, resume: str | Path | None = None,
-         progress=None, compare: bool = True) -> tuple[Any, dict[str, Path]]:
-    """Run the GA and write preset, convergence plot and summary into ``out``."""
+         progress=None, compare: bool = True, folder=None) -> tuple[Any, dict[str, Path]]:
+    """Run the GA and write preset, convergence plot and summary into ``out``.
+
+    ``out`` goes through :class:`hydraulic_ftc.outputs.OutputFolder` (command ``tune``):
+    checked and locked before the first generation (``folder``: one already acquired).
+    """
+    from hydraulic_ftc.outputs import OutputFolder
+
+    own = folder is None
+    folder = folder or OutputFolder(out, "tune", option="out").acquire()
+    try:
+        return _tune(problem, options, evaluator, folder, resume, progress, compare)
+    finally:
+        if own:
+            folder.release()
+
+
+def _tune(problem, options, evaluator, folder, resume, progress, compare):
     from hydraulic_ftc.tuning.ga import run_ga
 
-    out = Path(out)
+    out = folder.path
+    folder.register([CHECKPOINT_NAME])
     result = run_ga(problem, options, evaluator, checkpoint=out / CHECKPOINT_NAME,
                     resume=resume, progress=progress)
     problem = result.problem
@@ -332,6 +330,6 @@ def tune(problem, options, evaluator, out: str | Path, resume: str | Path | None
         files["gains.toml"] = gains_toml(g, header)
     elif kind == "estimator":
         files["estimator.toml"] = estimator_toml(result.best_settings(), header)
-    written = write_atomically(out, files)
+    written = write_atomically(out, files, keep=(CHECKPOINT_NAME,), folder=folder)
     written["checkpoint"] = out / CHECKPOINT_NAME
     return result, written

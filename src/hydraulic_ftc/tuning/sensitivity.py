@@ -131,10 +131,12 @@ def sensitivity_markdown(doc: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def write_sensitivity(doc: dict, out: str | Path) -> dict[str, Path]:
+def write_sensitivity(doc: dict, out: str | Path, folder=None) -> dict[str, Path]:
+    """sensitivity.json/.md/.png into ``out`` (an OutputFolder of command
+    ``tune sensitivity``: new, empty or a previous sensitivity result)."""
     from hydraulic_ftc.tuning.report import _jsonable, write_atomically
 
-    return write_atomically(out, {
+    return write_atomically(out, command="tune sensitivity", folder=folder, files={
         "sensitivity.json": json.dumps(_jsonable(doc), indent=2),
         "sensitivity.md": sensitivity_markdown(doc),
         "sensitivity.png": lambda p: plot_sensitivity(doc, p),

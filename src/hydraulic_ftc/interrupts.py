@@ -1,0 +1,88 @@
+"""SIGINT and SIGTERM handled alike: stop workers, remove temporary files, exit non-zero.
+
+:func:`handle_signals` (used by the CLI commands) turns both signals into
+:class:`Interrupted`, a :class:`KeyboardInterrupt`, raised in the main thread; ``finally``
+blocks and context managers then remove temporary folders and locks
+(:mod:`hydraulic_ftc.outputs`) and stop worker pools (:func:`terminate_pool`). The
+simulator runs the compiled loop in chunks (:func:`hydraulic_ftc.sim.simulate.run_prepared`)
+so the signal is seen within a fraction of a second even in a serial run.
+
+Worker processes ignore SIGINT (a Ctrl-C in a terminal reaches the whole process group; the
+parent decides) and die on SIGTERM (:func:`worker_signals`, their pool initializer).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Raised in the main thread on SIGINT or SIGTERM."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        """The shell convention: 128 + signal number (130 for SIGINT, 143 for SIGTERM)."""
+        return 128 + self.signum
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name
+
+
+@contextmanager
+def handle_signals():
+    """Within the block, SIGINT and SIGTERM raise :class:`Interrupted` (once: a second
+    signal while the first is being handled is ignored, so clean-up is not cut short)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = []
+
+    def handler(signum, frame):
+        if fired:
+            return
+        fired.append(signum)
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def worker_signals() -> None:
+    """Pool-worker initializer: ignore SIGINT, default action (terminate) on SIGTERM."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def terminate_pool(ex) -> None:
+    """Stop a ``ProcessPoolExecutor`` now: cancel queued work, terminate its processes."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    for p in procs:
+        try:
+            p.terminate()
+        except Exception:  # noqa: BLE001 - already gone
+            pass
+    try:
+        ex.shutdown(wait=False, cancel_futures=True)
+    except Exception:  # noqa: BLE001
+        pass
+    for p in procs:
+        try:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,87 @@
+"""Bounds on the size of a run, checked before anything is allocated or computed.
+
+Two estimates, each refused beyond a stated limit with a message naming the options that
+set it (:class:`~hydraulic_ftc.errors.ConfigError`, exit code 2 in the CLI):
+
+* **memory** of one run: the per-sample input arrays (trajectory, schedules, noise), the
+  record and its copy while the Parquet file is written. Limit :data:`MAX_RUN_BYTES`
+  (default 4 GiB; environment variable ``HFTC_MAX_RUN_MB``);
+* **work**: samples x RK4 plant sub-steps per sample. Limit :data:`MAX_SUBSTEPS`
+  (default 2e9, several minutes of one core; ``HFTC_MAX_SUBSTEPS``). The sub-step count is
+  chosen automatically from the stiffest mode of the bench (``config.derived``); a tiny
+  dead volume or a huge end-stop stiffness asks for very many.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from hydraulic_ftc.errors import ConfigError
+
+DEFAULT_MAX_RUN_MB = 4096.0
+DEFAULT_MAX_SUBSTEPS = 2e9
+
+
+def _env_float(name: str, default: float) -> float:
+    raw = os.environ.get(name)
+    if raw is None or raw.strip() == "":
+        return default
+    try:
+        v = float(raw)
+    except ValueError:
+        raise ConfigError(f"environment variable {name}={raw!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"environment variable {name}={raw!r} must be a positive number")
+    return v
+
+
+def max_run_bytes() -> float:
+    return 1024.0 ** 2 * _env_float("HFTC_MAX_RUN_MB", DEFAULT_MAX_RUN_MB)
+
+
+def max_substeps() -> float:
+    return _env_float("HFTC_MAX_SUBSTEPS", DEFAULT_MAX_SUBSTEPS)
+
+
+def run_bytes(n_samples: float, record_every: int = 1, n_diag: int = 0) -> float:
+    """Estimated peak memory [bytes] of one run of ``n_samples`` samples."""
+    from hydraulic_ftc.control import iarc_controller as ic
+    from hydraulic_ftc.physics import indices as ix
+    from hydraulic_ftc.sim import record as rc
+
+    per_sample_inputs = 5 + 4 + ix.N_SCHED + ix.N_MEAS + 2 + ic.N_CSCHED + 12  # + temporaries
+    n_rec = math.ceil(n_samples / max(record_every, 1))
+    per_row = 2 * (rc.N_COLS + n_diag)  # the record and its Parquet copy
+    return 8.0 * (n_samples * per_sample_inputs + n_rec * per_row)
+
+
+def check_memory(n_samples: float, dt: float, record_every: int = 1, n_diag: int = 0) -> None:
+    """Refuse a run whose arrays would exceed :func:`max_run_bytes`."""
+    if not math.isfinite(n_samples):
+        raise ConfigError("duration / sensors.sample_rate_hz: the number of samples is not "
+                          "finite")
+    need = run_bytes(n_samples, record_every, n_diag)
+    lim = max_run_bytes()
+    if need > lim:
+        raise ConfigError(
+            f"run too large: {n_samples:.4g} samples ({n_samples * dt:.4g} s at "
+            f"{1 / dt:.4g} Hz) need about {need / 2**20:.0f} MiB, above the limit of "
+            f"{lim / 2**20:.0f} MiB; shorten --duration (or the scenario's duration_s / the "
+            "CSV), lower the bench's sensors.sample_rate_hz, or raise the limit with the "
+            "environment variable HFTC_MAX_RUN_MB")
+
+
+def check_work(n_samples: int, n_sub: int, dt: float) -> None:
+    """Refuse a run needing more than :func:`max_substeps` plant sub-steps."""
+    work = float(n_samples) * float(n_sub)
+    lim = max_substeps()
+    if work > lim:
+        raise ConfigError(
+            f"run too long to compute: {n_samples} samples x {n_sub} RK4 sub-steps per "
+            f"sample = {work:.3g} sub-steps, above the limit of {lim:.3g}; the sub-step count "
+            "follows the bench's stiffest mode (a small test_cylinder / load_cylinder "
+            "dead_volume_*_l, a large fluid.bulk_modulus_bar or mechanics.end_stop_stiffness_n_m"
+            ", a fast valve natural_frequency_rad_s) and sensors.sample_rate_hz; shorten "
+            "--duration, check those fields, or raise the limit with the environment "
+            "variable HFTC_MAX_SUBSTEPS")
