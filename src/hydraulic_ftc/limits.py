@@ -4,10 +4,11 @@ Two estimates, each refused beyond a stated limit with a message naming the opti
 set it (:class:`~hydraulic_ftc.errors.ConfigError`, exit code 2 in the CLI):
 
 * **memory** of one run: the per-sample input arrays (trajectory, schedules, noise), the
-  record and its copy while the Parquet file is written. Limit :data:`MAX_RUN_BYTES`
+  record and its copy while the Parquet file is written. Limit :func:`max_run_bytes`
   (default 4 GiB; environment variable ``HFTC_MAX_RUN_MB``);
-* **work**: samples x RK4 plant sub-steps per sample. Limit :data:`MAX_SUBSTEPS`
-  (default 2e9, several minutes of one core; ``HFTC_MAX_SUBSTEPS``). The sub-step count is
+* **work**: samples x RK4 plant sub-steps per sample. Limit :func:`max_substeps`
+  (default 1e8, about 3 minutes of one core at the 1.8 us per sub-step measured on the
+  project's 2-core Xeon; ``HFTC_MAX_SUBSTEPS``; a 50 s run needs 5e4). The sub-step count is
   chosen automatically from the stiffest mode of the bench (``config.derived``); a tiny
   dead volume or a huge end-stop stiffness asks for very many.
 """
@@ -20,7 +21,7 @@ import os
 from hydraulic_ftc.errors import ConfigError
 
 DEFAULT_MAX_RUN_MB = 4096.0
-DEFAULT_MAX_SUBSTEPS = 2e9
+DEFAULT_MAX_SUBSTEPS = 1e8
 
 
 def _env_float(name: str, default: float) -> float:

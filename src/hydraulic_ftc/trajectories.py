@@ -795,7 +795,10 @@ def from_csv(path: str | Path, dt: float = DEFAULT_DT, name: str | None = None) 
                 for i, row in enumerate(csv.reader(fh), start=1)
                 if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
             ]
-    except OSError as exc:
+    except UnicodeDecodeError as exc:
+        raise TrajectoryError(f"trajectory CSV {str(p)!r} is not UTF-8 text (byte "
+                              f"{exc.start}); CSV files must be UTF-8") from None
+    except (OSError, csv.Error) as exc:
         raise TrajectoryError(f"cannot read trajectory CSV {str(p)!r}: {exc}") from exc
     if not lines:
         raise TrajectoryError(f"trajectory CSV {str(p)!r} is empty (expected a header 't,x,...')")
