@@ -53,7 +53,8 @@ def simulate(
     ] = None,
     bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
     valves: Annotated[
-        Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1]")
+        Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1] (valve "
+                                    "inputs; or u_t_cmd, u_l_cmd: delayed like commands)")
     ] = None,
     supply: Annotated[
         Path | None, typer.Option(help="CSV with t [s], ps_bar: supply pressure over time")

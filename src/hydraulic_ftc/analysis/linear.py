@@ -141,6 +141,7 @@ def _scales(p: np.ndarray, sched: np.ndarray) -> np.ndarray:
     sc[[ix.XV_T, ix.XV_L]] = 1.0
     sc[ix.XVD_T] = p[ix.WN_T]  # 1/s
     sc[ix.XVD_L] = p[ix.WN_L]
+    sc[list(ix.VOID_STATES)] = 1e-6  # m3; cavitation voids (0 at any operating point)
     return sc
 
 

@@ -26,6 +26,18 @@ class Cylinder(_Strict):
     dead_volume_rod_l: float = Field(
         gt=0, description="hose + end dead volume on the rod side [L]; chosen (5.7)"
     )
+    # port relief valves, one per chamber line to tank (not in the thesis; docs/model.md)
+    relief_cracking_bar: float = Field(
+        default=250.0, gt=0, description="port relief cracking pressure above tank [bar]; chosen"
+    )
+    relief_full_flow_bar: float = Field(
+        default=280.0, gt=0,
+        description="pressure above tank at which the relief passes relief_full_flow_l_min [bar]",
+    )
+    relief_full_flow_l_min: float = Field(
+        default=40.0, ge=0,
+        description="relief flow at relief_full_flow_bar [L/min]; linear override; 0 = no relief",
+    )
 
     @model_validator(mode="after")
     def _rod_smaller_than_piston(self) -> Cylinder:
@@ -33,6 +45,11 @@ class Cylinder(_Strict):
             raise ValueError(
                 f"rod_diameter_mm ({self.rod_diameter_mm}) must be smaller than "
                 f"piston_diameter_mm ({self.piston_diameter_mm})"
+            )
+        if self.relief_full_flow_bar <= self.relief_cracking_bar:
+            raise ValueError(
+                f"relief_full_flow_bar ({self.relief_full_flow_bar}) must be above "
+                f"relief_cracking_bar ({self.relief_cracking_bar})"
             )
         return self
 
@@ -48,6 +65,10 @@ class Valve(_Strict):
         ge=0, description="nominal internal valve leakage [L/min] at leakage_ref_bar (C.2.1)"
     )
     leakage_ref_bar: float = Field(gt=0, description="pressure of the leakage rating [bar]")
+    max_pressure_bar: float = Field(
+        default=350.0, gt=0,
+        description="rated operating pressure of ports P, A, B [bar] (MOOG D633 datasheet)",
+    )
 
 
 class Fluid(_Strict):
@@ -66,6 +87,10 @@ class Fluid(_Strict):
     )
     cavitation_air_floor: float = Field(
         ge=0, le=1e-3, description="minimum air ratio used for cavitation [-]; chosen"
+    )
+    cavitation_pressure_bar: float = Field(
+        default=0.1, gt=0, lt=1.0,
+        description="absolute pressure at which a chamber cavitates and opens a void [bar]; chosen",
     )
 
 
@@ -145,3 +170,20 @@ class Bench(_Strict):
     leakage: Leakage
     sensors: Sensors
     simulation: Simulation
+
+    @model_validator(mode="after")
+    def _within_valve_ratings(self) -> Bench:
+        for cyl_name, valve_name in (("test_cylinder", "test_valve"),
+                                     ("load_cylinder", "load_valve")):
+            cyl, valve = getattr(self, cyl_name), getattr(self, valve_name)
+            if cyl.relief_full_flow_bar + self.supply.tank_pressure_bar > valve.max_pressure_bar:
+                raise ValueError(
+                    f"{cyl_name}.relief_full_flow_bar ({cyl.relief_full_flow_bar}) + tank "
+                    f"pressure exceeds {valve_name}.max_pressure_bar ({valve.max_pressure_bar})"
+                )
+            if self.supply.supply_pressure_bar > valve.max_pressure_bar:
+                raise ValueError(
+                    f"supply.supply_pressure_bar ({self.supply.supply_pressure_bar}) exceeds "
+                    f"{valve_name}.max_pressure_bar ({valve.max_pressure_bar})"
+                )
+        return self

@@ -95,7 +95,21 @@ def plant_params(bench: Bench) -> np.ndarray:
     p[ix.D_STOP] = m.end_stop_damping_ns_m
     p[ix.V_MIN] = 1e-3 * min(p[ix.V01], p[ix.V02], p[ix.V03], p[ix.V04])
     p[ix.K_SPLIT] = COULOMB_SPLIT_FACTOR * p[ix.K_C]
+    p[ix.P_CAV] = (f.cavitation_pressure_bar - f.atmospheric_pressure_bar) * BAR
+    p[ix.RELIEF_CRACK_T], p[ix.RELIEF_K_T] = relief_characteristic(bench.test_cylinder)
+    p[ix.RELIEF_CRACK_L], p[ix.RELIEF_K_L] = relief_characteristic(bench.load_cylinder)
     return p
+
+
+def relief_characteristic(cyl: Cylinder) -> tuple[float, float]:
+    """Port relief valve: (cracking drop [Pa], override slope [m3/s/Pa]).
+
+    Q = K (p - p_t - p_crack) for p - p_t > p_crack, else 0; K from the full-flow point.
+    """
+    crack = cyl.relief_cracking_bar * BAR
+    k = cyl.relief_full_flow_l_min * L_MIN / ((cyl.relief_full_flow_bar - cyl.relief_cracking_bar)
+                                              * BAR)
+    return crack, k
 
 
 def constant_schedule_row(bench: Bench) -> np.ndarray:
@@ -185,40 +199,112 @@ def natural_frequency(
 
 # |h lambda| kept below this for the explicit RK4 part (its stability boundary is 2.6-2.8)
 RK4_STABLE_HLAMBDA = 2.0
+# the automatic sub-step choice refuses a bench that needs more than this per sample
+# (64 sub-steps of the 1 ms period: a 50 s run takes seconds instead of a fraction of one)
+MAX_AUTO_SUBSTEPS = 64
 
 
-def fastest_explicit_rate(bench: Bench, sched: np.ndarray | None = None) -> float:
-    """Largest |eigenvalue| [1/s] of the part of the model integrated explicitly.
+def explicit_rates(bench: Bench, sched: np.ndarray | None = None) -> dict[str, float]:
+    """|eigenvalue| estimates [1/s] of the explicitly integrated modes, by what causes them.
 
-    Candidates: the hydraulic stiffness over the whole travel (5.22)-(5.23) with pure oil,
-    the two spools (5.21), the end stop (spring and damper on the moving mass). The
-    Coulomb-friction stiffness near v = 0 is excluded (the split integrator treats it
-    implicitly); the viscous and the wide-tanh Coulomb slopes are included.
+    Keys name the bench field (or schedule input) that sets each rate:
+
+    * hydraulic stiffness over the whole travel, (5.22)-(5.23), pure oil;
+    * the pressure dynamics of each chamber through its orifices: beta_F / V_i times the
+      largest conductance of every path out of it. The regularised orifice
+      ``C A dp / (dp^2 + dp_tr^2)^(1/4)`` has its steepest slope ``C A / sqrt(dp_tr)`` at
+      dp = 0; the valve edges (full opening), the laminar valve leakage (C.2.1), the
+      fault leak orifices (5.9)-(5.11, largest area in the schedule) and the port relief
+      valves count. The internal leak couples chambers 1 and 2: its eigenvalue is
+      ``beta G (1/V1 + 1/V2)``;
+    * the two spools (5.21), the end stop (spring and damper on the moving mass) and the
+      viscous + wide-tanh Coulomb friction. The Coulomb-friction stiffness near v = 0 is
+      excluded (the split integrator treats it implicitly).
     """
     lo, hi = bench_travel(bench)
     mech = bench.mechanics
     m = mech.moving_mass_kg
     b, fc = mech.viscous_friction_ns_m, mech.coulomb_friction_n
+    p = plant_params(bench)
+    row = constant_schedule_row(bench)
+    a_li, a_le1, a_le2 = row[ix.S_ALI], row[ix.S_ALE1], row[ix.S_ALE2]
     if sched is not None:  # ideal load emulation adds mass and friction over time
         m_t = m + sched[:, ix.S_M_ADD]
         m = float(np.min(m_t))
         b = float(np.max((b + sched[:, ix.S_B_ADD]) / m_t)) * m
         fc = float(np.max((fc + sched[:, ix.S_FC_ADD]) / m_t)) * m
+        a_li = float(np.max(sched[:, ix.S_ALI]))
+        a_le1 = float(np.max(sched[:, ix.S_ALE1]))
+        a_le2 = float(np.max(sched[:, ix.S_ALE2]))
+    rates: dict[str, float] = {}
     w_hyd = max(math.sqrt(stiffness(bench, x, include_load=True) / m) for x in (lo, 0.0, hi))
+    rates["hydraulic stiffness (dead_volume_*_l, fluid.bulk_modulus_bar)"] = w_hyd
+    # conductances at dp -> 0 [m3/s/Pa]
+    slope = 1.0 / math.sqrt(p[ix.DP_TR])
+    c = p[ix.CD_ORIF]
+    beta = p[ix.BETA_F]
+    g_valve_t = p[ix.KQ_T] * slope + 2.0 * p[ix.KLEAK_T]
+    g_valve_l = p[ix.KQ_L] * slope + 2.0 * p[ix.KLEAK_L]
+    g_int = c * a_li * slope
+    g_e1, g_e2 = c * a_le1 * slope, c * a_le2 * slope
+    g_rt, g_rl = p[ix.RELIEF_K_T], p[ix.RELIEF_K_L]
+    r_valve = r_leak = r_relief = 0.0
+    for x in (lo, 0.0, hi):
+        v1 = p[ix.V01] + p[ix.A1] * x
+        v2 = p[ix.V02] - p[ix.A2] * x
+        v3 = p[ix.V03] - p[ix.A3] * x
+        v4 = p[ix.V04] + p[ix.A4] * x
+        vmin_t, vmin_l = min(v1, v2), min(v3, v4)
+        r_valve = max(r_valve, beta * g_valve_t / vmin_t, beta * g_valve_l / vmin_l)
+        r_relief = max(r_relief, beta * g_rt / vmin_t, beta * g_rl / vmin_l)
+        r_leak = max(r_leak, beta * g_int * (1.0 / v1 + 1.0 / v2) + beta * max(g_e1 / v1, g_e2 / v2))
+    # the orifice paths of one chamber add up; each is reported under its own field
+    r_orif = r_valve + r_leak + r_relief
+    share = {
+        "valve orifices (test_valve/load_valve.rated_flow_l_min, dead_volume_*_l)": r_valve,
+        "leak orifices (leakage.*_area_mm2 / inputs a_leak_int, a_leak_ext1, a_leak_ext2)": r_leak,
+        "relief valves (*_cylinder.relief_full_flow_l_min, relief_*_bar)": r_relief,
+    }
+    rates[max(share, key=share.get)] = r_orif
     k_split = COULOMB_SPLIT_FACTOR * mech.coulomb_velocity_mm_s * MM
-    damping = (b + fc / k_split) / m
-    rates = [w_hyd, damping]
-    for v in (bench.test_valve, bench.load_valve):
+    rates["friction (mechanics.viscous_friction_ns_m, coulomb_friction_n)"] = (b + fc / k_split) / m
+    for name, v in (("test_valve", bench.test_valve), ("load_valve", bench.load_valve)):
         z, w = v.damping, v.natural_frequency_rad_s
-        rates.append(w * (z + math.sqrt(z * z - 1)) if z > 1 else w)
-    k, d = bench.mechanics.end_stop_stiffness_n_m, bench.mechanics.end_stop_damping_ns_m
+        rates[f"spool ({name}.natural_frequency_rad_s, damping)"] = (
+            w * (z + math.sqrt(z * z - 1)) if z > 1 else w)
+    k, d = mech.end_stop_stiffness_n_m, mech.end_stop_damping_ns_m
     zs = d / (2 * math.sqrt(k * m))
     ws = math.sqrt(k / m)
-    rates.append(ws * (zs + math.sqrt(zs * zs - 1)) if zs > 1 else ws)
-    return max(rates)
+    rates["end stop (mechanics.end_stop_stiffness_n_m, end_stop_damping_ns_m)"] = (
+        ws * (zs + math.sqrt(zs * zs - 1)) if zs > 1 else ws)
+    return rates
 
 
-def required_substeps(bench: Bench, sched: np.ndarray | None = None) -> int:
-    """Fewest RK4 sub-steps per sample that keep the explicit part stable."""
+def fastest_explicit_rate(bench: Bench, sched: np.ndarray | None = None) -> float:
+    """Largest |eigenvalue| [1/s] of the part of the model integrated explicitly
+    (the largest of :func:`explicit_rates`)."""
+    return max(explicit_rates(bench, sched).values())
+
+
+def required_substeps(bench: Bench, sched: np.ndarray | None = None,
+                      at_least: int = 1) -> int:
+    """Fewest RK4 sub-steps per sample that keep the explicit part stable, >= ``at_least``.
+
+    Raises :class:`~hydraulic_ftc.errors.ConfigError` naming the field that makes the
+    bench that stiff when more than :data:`MAX_AUTO_SUBSTEPS` would be needed and
+    ``at_least`` (``simulation.plant_substeps``) does not already ask for that many.
+    """
+    from hydraulic_ftc.errors import ConfigError
+
     dt = 1.0 / bench.sensors.sample_rate_hz
-    return max(1, math.ceil(dt * fastest_explicit_rate(bench, sched) / RK4_STABLE_HLAMBDA))
+    rates = explicit_rates(bench, sched)
+    need = max(1, math.ceil(dt * max(rates.values()) / RK4_STABLE_HLAMBDA))
+    if need > MAX_AUTO_SUBSTEPS and at_least < need:
+        what = max(rates, key=rates.get)
+        raise ConfigError(
+            f"the bench is too stiff for the fixed-step plant: {what} gives an eigenvalue of "
+            f"{rates[what]:.3g} 1/s, which needs {need} RK4 sub-steps per {dt * 1e3:g} ms sample "
+            f"(automatic limit {MAX_AUTO_SUBSTEPS}); change that field, or set "
+            f"simulation.plant_substeps >= {need} to accept the run time"
+        )
+    return max(need, at_least)

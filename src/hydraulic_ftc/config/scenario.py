@@ -48,7 +48,7 @@ _LIMITS = {  # field: (min, max) of any sampled value
     "internal_leak_mm2": (0.0, 100.0),
     "external_leak_1_mm2": (0.0, 100.0),
     "external_leak_2_mm2": (0.0, 100.0),
-    "supply_pressure_bar": (1.0, 400.0),
+    "supply_pressure_bar": (0.0, 400.0),  # down to tank pressure: a lost pump
 }
 
 

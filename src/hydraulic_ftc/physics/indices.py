@@ -4,7 +4,7 @@ The same names label the recorded columns (see :mod:`hydraulic_ftc.sim.record`).
 All values are SI.
 """
 
-# --- plant state x (10) -------------------------------------------------------------
+# --- plant state x (14) -------------------------------------------------------------
 X_POS = 0  # rod position, 0 at mid-stroke, + extends the test cylinder [m]
 X_VEL = 1  # rod velocity [m/s]
 P1 = 2  # test cylinder, piston side, gauge [Pa]
@@ -15,8 +15,19 @@ XV_T = 6  # test valve normalised spool position [-]
 XVD_T = 7  # test valve spool velocity [1/s]
 XV_L = 8  # load valve normalised spool position [-]
 XVD_L = 9  # load valve spool velocity [1/s]
-N_STATE = 10
-STATE_NAMES = ("x", "v", "p1", "p2", "p3", "p4", "xv_t", "xvd_t", "xv_l", "xvd_l")
+# cavitation void (vapour + released gas) per chamber 1-4 [m3]; 0 while the chamber is full of
+# oil. A chamber with a void sits at the cavitation pressure P_CAV (rig.derivative).
+VOID1 = 10
+VOID2 = 11
+VOID3 = 12
+VOID4 = 13
+N_STATE = 14
+STATE_NAMES = (
+    "x", "v", "p1", "p2", "p3", "p4", "xv_t", "xvd_t", "xv_l", "xvd_l",
+    "void1", "void2", "void3", "void4",
+)
+PRESSURE_STATES = (P1, P2, P3, P4)
+VOID_STATES = (VOID1, VOID2, VOID3, VOID4)
 
 # --- plant parameters p -----------------------------------------------------------------
 A1 = 0  # test piston area [m2]
@@ -51,7 +62,12 @@ K_STOP = 28  # end-stop stiffness [N/m]
 D_STOP = 29  # end-stop damping [Ns/m]
 V_MIN = 30  # smallest chamber volume allowed in the continuity equation [m3]
 K_SPLIT = 31  # numerical: tanh scale of the non-stiff Coulomb part [m/s] (rig.split_step)
-N_PARAM = 32
+P_CAV = 32  # cavitation pressure, gauge [Pa] (fluid.cavitation_pressure_bar is absolute)
+RELIEF_CRACK_T = 33  # port relief valves of the test cylinder: cracking drop to tank [Pa]
+RELIEF_K_T = 34  # their pressure-override slope above cracking [m3/s/Pa]
+RELIEF_CRACK_L = 35  # load cylinder
+RELIEF_K_L = 36
+N_PARAM = 37
 
 # --- schedule: time-varying plant inputs, one row per control sample -------------------------
 S_PS = 0  # supply pressure, gauge [Pa]

@@ -9,8 +9,11 @@ Numerical choices (see docs/model.md):
 * orifice square root regularised by ``dp / (dp^2 + dp_tr^2)^(1/4)``: laminar (linear) for
   |dp| << dp_tr, turbulent (sqrt) above; smooth, odd, finite slope at zero;
 * cavitation: a small floor on the air ratio keeps some free air in (5.15), so the effective
-  bulk modulus falls as c_ad p_a when the absolute pressure p_a -> 0 and the pressure
-  derivative vanishes there; pressures cannot be driven below zero absolute;
+  bulk modulus falls as c_ad p_a when the absolute pressure p_a -> 0; once a chamber reaches
+  the cavitation pressure P_CAV it holds that pressure and a void (vapour / released gas)
+  volume state takes up the difference between outflow and chamber growth, so no oil is
+  created or destroyed (:func:`derivative`, :func:`clamp_state`);
+* port relief valves to tank on every chamber line (cracking + linear pressure override);
 * the spool is a 2nd-order system (5.21); the metering edge uses the spool clipped to ±1;
 * end stops are a one-sided spring-damper that can only push.
 """
@@ -154,7 +157,21 @@ def chamber_flows(s, sched, p, q):
     q[1] = q2 + q_li - q_le2  # (5.5)
     q[2] = q3
     q[3] = q4
+    # port relief valves to tank (not in the thesis; docs/model.md)
+    q[0] -= relief_flow(p1 - pt, p[ix.RELIEF_CRACK_T], p[ix.RELIEF_K_T])
+    q[1] -= relief_flow(p2 - pt, p[ix.RELIEF_CRACK_T], p[ix.RELIEF_K_T])
+    q[2] -= relief_flow(p3 - pt, p[ix.RELIEF_CRACK_L], p[ix.RELIEF_K_L])
+    q[3] -= relief_flow(p4 - pt, p[ix.RELIEF_CRACK_L], p[ix.RELIEF_K_L])
     return q_li, q_le1, q_le2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def relief_flow(dp, crack, k):
+    """Flow [m3/s] through a port relief valve at drop ``dp`` to tank: 0 below cracking,
+    then the linear pressure-override characteristic k (dp - crack)."""
+    if dp > crack:
+        return k * (dp - crack)
+    return 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -199,11 +216,12 @@ def derivative(s, u_t, u_l, sched, p, ds, q, split=False):
     b2 = _beta(s[ix.P2], eps0, p)
     b3 = _beta(s[ix.P3], eps0, p)
     b4 = _beta(s[ix.P4], eps0, p)
-    # continuity (5.4)-(5.5) for the test cylinder; the load cylinder mirrored
-    ds[ix.P1] = b1 / v1 * (q[0] - p[ix.A1] * v)
-    ds[ix.P2] = b2 / v2 * (q[1] + p[ix.A2] * v)
-    ds[ix.P3] = b3 / v3 * (q[2] + p[ix.A3] * v)
-    ds[ix.P4] = b4 / v4 * (q[3] - p[ix.A4] * v)
+    # continuity (5.4)-(5.5) for the test cylinder; the load cylinder mirrored. A chamber
+    # with a cavitation void holds its pressure; the void takes up the net outflow.
+    _continuity(ds, s, ix.P1, ix.VOID1, b1 / v1, q[0] - p[ix.A1] * v)
+    _continuity(ds, s, ix.P2, ix.VOID2, b2 / v2, q[1] + p[ix.A2] * v)
+    _continuity(ds, s, ix.P3, ix.VOID3, b3 / v3, q[2] + p[ix.A3] * v)
+    _continuity(ds, s, ix.P4, ix.VOID4, b4 / v4, q[3] - p[ix.A4] * v)
     # Newton (5.1) with friction (5.3), the load cylinder, external force and end stops
     f = test_force(s, p) - load_force(s, p) - sched[ix.S_FEXT] + end_stop_force(x, v, p)
     b = p[ix.B_VISC] + sched[ix.S_B_ADD]
@@ -222,14 +240,44 @@ def derivative(s, u_t, u_l, sched, p, ds, q, split=False):
     ds[ix.XVD_L] = wl * wl * (u_l - s[ix.XV_L]) - 2.0 * p[ix.ZETA_L] * wl * s[ix.XVD_L]
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _continuity(ds, s, ip, iv, beta_over_v, w):
+    """Pressure and void derivative of one chamber with net oil inflow ``w`` [m3/s]
+    (valve + leak flows minus the chamber's growth)."""
+    if s[iv] > 0.0:  # cavitating: p = P_CAV, the void shrinks with inflow, grows with outflow
+        ds[ip] = 0.0
+        ds[iv] = -w
+    else:
+        ds[ip] = beta_over_v * w
+        ds[iv] = 0.0
+
+
 @njit(cache=True, error_model="numpy")
-def clamp_state(s, p):
-    """Keep absolute pressures above zero after a discrete step (the ODE itself cannot
-    cross zero, see the module docstring; a finite step might)."""
-    floor = 1.0 - p[ix.P_ATM]
-    for i in (ix.P1, ix.P2, ix.P3, ix.P4):
-        if s[i] < floor:
-            s[i] = floor
+def clamp_state(s, sched, p):
+    """Move a chamber between its two representations after a discrete step, conserving oil.
+
+    Near the cavitation pressure P_CAV the oil in a chamber, relative to the full chamber at
+    P_CAV, is ``e = V / beta (p - P_CAV) - void``. A chamber whose pressure fell below P_CAV
+    or that holds a void is set from ``e``: ``e >= 0`` -> full, ``p = P_CAV + beta e / V``;
+    ``e < 0`` -> ``p = P_CAV``, ``void = -e``. beta is the model's beta_eff at P_CAV.
+    Chambers above P_CAV without a void are untouched.
+    """
+    pc = p[ix.P_CAV]
+    v1, v2, v3, v4 = chamber_volumes(s[ix.X_POS], p)
+    bc = _beta(pc, sched[ix.S_EPS], p)
+    for j in range(4):
+        ip = ix.P1 + j
+        iv = ix.VOID1 + j
+        if s[iv] == 0.0 and s[ip] >= pc:
+            continue
+        vj = v1 if j == 0 else v2 if j == 1 else v3 if j == 2 else v4
+        e = vj / bc * (s[ip] - pc) - s[iv]
+        if e >= 0.0:
+            s[ip] = pc + bc / vj * e
+            s[iv] = 0.0
+        else:
+            s[ip] = pc
+            s[iv] = -e
 
 
 @njit(cache=True, error_model="numpy")
@@ -291,7 +339,7 @@ def rk4_step(s, u_t, u_l, sched, p, h, k1, k2, k3, k4, tmp, q):
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     s[ix.X_VEL] = friction_substep(s[ix.X_VEL], 0.5 * h, sched, p)
-    clamp_state(s, p)
+    clamp_state(s, sched, p)
 
 
 @njit(cache=True, error_model="numpy")

@@ -17,6 +17,10 @@ COLUMN_SPEC = (
         ("xvd_t", "1/s", 1.0, "test valve spool velocity"),
         ("xv_l", "-", 1.0, "load valve spool position, normalised"),
         ("xvd_l", "1/s", 1.0, "load valve spool velocity"),
+        ("void1", "m3", 1.0, "cavitation void volume, chamber 1"),
+        ("void2", "m3", 1.0, "cavitation void volume, chamber 2"),
+        ("void3", "m3", 1.0, "cavitation void volume, chamber 3"),
+        ("void4", "m3", 1.0, "cavitation void volume, chamber 4"),
     ]
     + [
         ("x_meas", "m", 1.0, "measured position"),

@@ -20,8 +20,10 @@ from hydraulic_ftc.sim import record as rc
 from hydraulic_ftc.sim.kernel import control_sample, record_row
 from hydraulic_ftc.sim.simulate import Prepared
 
-# absolute tolerances per state: 1 nm, 1 nm/s, 1 Pa, spool 1e-9
-ATOL = np.array([1e-9, 1e-9, 1.0, 1.0, 1.0, 1.0, 1e-9, 1e-6, 1e-9, 1e-6])
+# absolute tolerances per state: 1 nm, 1 nm/s, 1 Pa, spool 1e-9, cavitation voids 1e-12 m3
+ATOL = np.array([1e-9, 1e-9, 1.0, 1.0, 1.0, 1.0, 1e-9, 1e-6, 1e-9, 1e-6,
+                 1e-12, 1e-12, 1e-12, 1e-12])
+assert ATOL.shape == (ix.N_STATE,)
 
 
 def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
@@ -36,7 +38,7 @@ def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
     zv = prep.zv.copy()
     cs = prep.cs.copy()
     nb = prep.delay + 1
-    ubuf = np.zeros((nb, 2))
+    ubuf = np.tile(np.asarray(prep.u0, dtype=float), (nb, 1))
     y = np.zeros(ix.N_MEAS)
     u = np.zeros(2)
     u_app = np.zeros(2)
@@ -69,6 +71,6 @@ def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
         for j in range(n_sub):
             lag_update(lag, sol.y[:, j], sched_k, alpha)
         s = np.ascontiguousarray(sol.y[:, -1])
-        clamp_state(s, prep.p)
+        clamp_state(s, sched_k, prep.p)
     meta = dict(prep.meta, integrator=f"solve_ivp {method} rtol={rtol}", nfev=int(nfev))
     return Result(data=rec, meta=meta, bench=prep.bench)

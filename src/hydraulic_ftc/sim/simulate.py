@@ -60,6 +60,7 @@ class Prepared:
     s0: np.ndarray
     lag0: np.ndarray
     u_abort: float = np.inf
+    u0: np.ndarray = field(default_factory=lambda: np.zeros(2))  # delay line start (commands)
     meta: dict[str, Any] = field(default_factory=dict)
 
 
@@ -126,15 +127,28 @@ def build_schedule(bench: Bench, t: np.ndarray, inputs: dict | None) -> np.ndarr
         if col.min() < lo or col.max() > hi:
             raise ConfigError(f"input {name!r}: values must lie in [{lo:g}, {hi:g}] (SI)")
         sched[:, ix.SCHED_NAMES.index(name)] = col
-    if np.any(sched[:, ix.S_PT] >= sched[:, ix.S_PS]):
-        raise ConfigError("input 'pt': tank pressure must stay below supply pressure 'ps'")
+    if np.any(sched[:, ix.S_PT] > sched[:, ix.S_PS]):
+        # ps == pt is a lost pump (supply at tank pressure), a fault the model handles
+        raise ConfigError("input 'pt': tank pressure must not exceed supply pressure 'ps'")
     return sched
 
 
-def read_valve_csv(path: str | Path, t: np.ndarray) -> np.ndarray:
-    """Valve commands from a CSV with columns t [s], u_t [-], and optionally u_l [-].
+# a CSV row takes effect at the first sample at or after its time stamp; stamps up to this
+# fraction of a sample period late (logger rounding) count as on that sample
+CSV_TIME_TOL = 1e-6
 
-    Held (zero-order) between rows, as a recorded command; commands must lie in [-1, 1].
+VALVE_APPLIED = ("u_t", "u_l")  # the valve inputs, as the recorded u_t, u_l columns
+VALVE_COMMANDS = ("u_t_cmd", "u_l_cmd")  # controller outputs, before the control delay
+
+
+def read_valve_csv(path: str | Path, t: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Valve signals from a CSV: columns ``t`` [s] and either ``u_t`` [, ``u_l``] or
+    ``u_t_cmd`` [, ``u_l_cmd``] [-], as the recorded columns of the same names.
+
+    Returns ``(profile, applied)``: one row per sample of ``t``, held (zero-order) from each
+    CSV row's time stamp on, and ``applied = True`` for ``u_t``/``u_l`` (what reached the
+    valve: no control delay is added) or ``False`` for ``*_cmd`` (controller outputs: they
+    pass through the bench's control delay). A missing load column is 0.
     """
     path = Path(path)
     if not path.is_file():
@@ -144,9 +158,19 @@ def read_valve_csv(path: str | Path, t: np.ndarray) -> np.ndarray:
     if len(rows) < 2:
         raise ConfigError(f"{path}: needs a header and at least one row")
     header = [h.strip() for h in rows[0]]
-    for need in ("t", "u_t"):
-        if need not in header:
-            raise ConfigError(f"{path}: missing column {need!r} (header: {header})")
+    if "t" not in header:
+        raise ConfigError(f"{path}: missing column 't' (header: {header})")
+    has_app = [c for c in VALVE_APPLIED if c in header]
+    has_cmd = [c for c in VALVE_COMMANDS if c in header]
+    if has_app and has_cmd:
+        raise ConfigError(
+            f"{path}: give either applied valve inputs (u_t, u_l) or controller commands "
+            f"(u_t_cmd, u_l_cmd), not both (header: {header})"
+        )
+    applied = bool(has_app)
+    names = VALVE_APPLIED if applied else VALVE_COMMANDS
+    if names[0] not in header:
+        raise ConfigError(f"{path}: missing column 'u_t' (or 'u_t_cmd') (header: {header})")
     cols = {h: [] for h in header}
     for r_i, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
@@ -164,14 +188,28 @@ def read_valve_csv(path: str | Path, t: np.ndarray) -> np.ndarray:
         bad = int(np.argmax(np.diff(tt) <= 0)) + 3
         raise ConfigError(f"{path}: column 't' must be strictly increasing (row {bad})")
     out = np.zeros((len(t), 2))
-    idx = np.clip(np.searchsorted(tt, t, side="right") - 1, 0, len(tt) - 1)
-    for j, name in enumerate(("u_t", "u_l")):
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    idx = np.clip(np.searchsorted(tt, t + CSV_TIME_TOL * dt, side="right") - 1, 0, len(tt) - 1)
+    for j, name in enumerate(names):
         if name in cols:
             vals = np.array(cols[name])
             if np.any(np.abs(vals) > 1.0):
                 raise ConfigError(f"{path}: column {name!r}: commands must lie in [-1, 1]")
             out[:, j] = vals[idx]
-    return out
+    return out, applied
+
+
+def advance_for_delay(u: np.ndarray, delay: int) -> tuple[np.ndarray, np.ndarray]:
+    """(profile, u0) that make the kernel's delay line apply ``u[k]`` at sample k.
+
+    The delay line applies the profile ``delay`` samples late, so the profile is advanced
+    by ``delay`` (its last value held) and the line starts filled with ``u[0]``; the valve
+    then sees ``u[0]`` during the first ``delay`` samples and ``u[k]`` from then on.
+    """
+    if delay == 0:
+        return u, np.zeros(2)
+    adv = np.concatenate([u[delay:], np.repeat(u[-1:], delay, axis=0)])[: len(u)]
+    return adv, u[0].copy()
 
 
 def prepare(
@@ -235,11 +273,14 @@ def prepare(
         inputs = _scenario_inputs(scenario, t, inputs, csched)
     sched = build_schedule(bench, t, inputs)
     u_profile = np.zeros((n, 2))
+    u0 = np.zeros(2)
     if controller == "open_loop":
         if valve_profile is None:
             raise ConfigError("controller 'open_loop' needs a valve_profile (array or CSV)")
         if isinstance(valve_profile, (str, Path)):
-            u_profile = read_valve_csv(valve_profile, t)
+            u_profile, applied = read_valve_csv(valve_profile, t)
+            if applied:  # recorded valve inputs: they reach the valve at their time stamps
+                u_profile, u0 = advance_for_delay(u_profile, sens.delay_samples)
         else:
             u_profile = np.asarray(valve_profile, dtype=float)
             if u_profile.shape != (n, 2) or not np.all(np.isfinite(u_profile)):
@@ -264,7 +305,7 @@ def prepare(
     n_sub = bench.simulation.plant_substeps if substeps is None else int(substeps)
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
-    n_sub = max(n_sub, required_substeps(bench, sched))
+    n_sub = required_substeps(bench, sched, at_least=n_sub)
     s0 = initial_state(p, sched[0], traj.x[0])
     lag0 = np.zeros(6)
     lag_init(lag0, s0, sched[0])
@@ -311,6 +352,7 @@ def prepare(
         s0=s0,
         lag0=lag0,
         u_abort=float(u_abort),
+        u0=u0,
         meta=meta,
     )
 
@@ -353,7 +395,7 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
     done, status = run_kernel(
         s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
         prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt, prep.delay,
-        np.zeros(2), record_every, rec, rec_diag, prep.u_abort,
+        np.ascontiguousarray(prep.u0, dtype=float), record_every, rec, rec_diag, prep.u_abort,
     )
     meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
                 status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
@@ -406,7 +448,11 @@ def simulate(
         ``a_leak_ext1``, ``a_leak_ext2``, ``air_ratio``; each a scalar, an array with one
         value per sample, or a ``(t, values)`` pair interpolated linearly.
     valve_profile : array (n, 2) or CSV path
-        Open-loop valve commands (test, load) in [-1, 1].
+        Open-loop valve signals (test, load) in [-1, 1]. An array is the command sequence
+        (like the recorded ``u_t_cmd``, ``u_l_cmd``): it passes through the control delay.
+        A CSV (:func:`read_valve_csv`) with columns ``u_t``, ``u_l`` holds the valve
+        inputs themselves (like the recorded ``u_t``, ``u_l``): a step at t0 reaches the
+        valve at t0; with ``u_t_cmd``, ``u_l_cmd`` it reaches it at t0 + the control delay.
     gains : BaselineGains, optional
     x0 : float, optional
         Start position [m] of a named trajectory.
