@@ -577,7 +577,8 @@ def step_comparison(
         derivative(y, u_t, u_l, op.sched, op.p, ds, q)
         return ds.copy()
 
-    atol = np.array([1e-10, 1e-10, 1e-2, 1e-2, 1e-2, 1e-2, 1e-10, 1e-8, 1e-10, 1e-8])
+    atol = np.array([1e-10, 1e-10, 1e-2, 1e-2, 1e-2, 1e-2, 1e-10, 1e-8, 1e-10, 1e-8,
+                     1e-12, 1e-12, 1e-12, 1e-12])  # + the 4 cavitation voids [m3]
     sol = solve_ivp(f, (0.0, duration), op.s.copy(), method="LSODA", t_eval=t, rtol=1e-9,
                     atol=atol)
     if not sol.success:

@@ -211,7 +211,7 @@ def explicit_rates(bench: Bench, sched: np.ndarray | None = None) -> dict[str, f
 
     * hydraulic stiffness over the whole travel, (5.22)-(5.23), pure oil;
     * the pressure dynamics of each chamber through its orifices: beta_F / V_i times the
-      largest conductance of every path out of it. The regularised orifice
+      sum of the largest conductances of the paths out of it. The regularised orifice
       ``C A dp / (dp^2 + dp_tr^2)^(1/4)`` has its steepest slope ``C A / sqrt(dp_tr)`` at
       dp = 0; the valve edges (full opening), the laminar valve leakage (C.2.1), the
       fault leak orifices (5.9)-(5.11, largest area in the schedule) and the port relief
@@ -237,35 +237,59 @@ def explicit_rates(bench: Bench, sched: np.ndarray | None = None) -> dict[str, f
         a_le1 = float(np.max(sched[:, ix.S_ALE1]))
         a_le2 = float(np.max(sched[:, ix.S_ALE2]))
     rates: dict[str, float] = {}
-    w_hyd = max(math.sqrt(stiffness(bench, x, include_load=True) / m) for x in (lo, 0.0, hi))
-    rates["hydraulic stiffness (dead_volume_*_l, fluid.bulk_modulus_bar)"] = w_hyd
-    # conductances at dp -> 0 [m3/s/Pa]
+    fields = ("test_cylinder.dead_volume_piston_l", "test_cylinder.dead_volume_rod_l",
+              "load_cylinder.dead_volume_piston_l", "load_cylinder.dead_volume_rod_l")
+    area = (p[ix.A1], p[ix.A2], p[ix.A3], p[ix.A4])
+
+    def vols(x):
+        return (p[ix.V01] + p[ix.A1] * x, p[ix.V02] - p[ix.A2] * x,
+                p[ix.V03] - p[ix.A3] * x, p[ix.V04] + p[ix.A4] * x)
+
+    # oil columns (5.22)-(5.23); named after the chamber that stiffens it most
+    w_hyd, j_hyd = 0.0, 0
+    for x in (lo, 0.0, hi):
+        v = vols(x)
+        k_i = [a * a / vi for a, vi in zip(area, v, strict=True)]
+        w = math.sqrt(p[ix.BETA_F] * sum(k_i) / m)
+        if w > w_hyd:
+            w_hyd, j_hyd = w, int(np.argmax(k_i))
+    rates[f"hydraulic stiffness ({fields[j_hyd]}, fluid.bulk_modulus_bar)"] = w_hyd
+    # orifice paths out of each chamber, conductances at dp -> 0 [m3/s/Pa]
     slope = 1.0 / math.sqrt(p[ix.DP_TR])
     c = p[ix.CD_ORIF]
     beta = p[ix.BETA_F]
-    g_valve_t = p[ix.KQ_T] * slope + 2.0 * p[ix.KLEAK_T]
-    g_valve_l = p[ix.KQ_L] * slope + 2.0 * p[ix.KLEAK_L]
     g_int = c * a_li * slope
-    g_e1, g_e2 = c * a_le1 * slope, c * a_le2 * slope
-    g_rt, g_rl = p[ix.RELIEF_K_T], p[ix.RELIEF_K_L]
-    r_valve = r_leak = r_relief = 0.0
+    paths = []  # per chamber: [(name, conductance)]
+    for j, (kq, kl, kr, valve, cyl) in enumerate((
+        (p[ix.KQ_T], p[ix.KLEAK_T], p[ix.RELIEF_K_T], "test_valve", "test_cylinder"),
+        (p[ix.KQ_T], p[ix.KLEAK_T], p[ix.RELIEF_K_T], "test_valve", "test_cylinder"),
+        (p[ix.KQ_L], p[ix.KLEAK_L], p[ix.RELIEF_K_L], "load_valve", "load_cylinder"),
+        (p[ix.KQ_L], p[ix.KLEAK_L], p[ix.RELIEF_K_L], "load_valve", "load_cylinder"),
+    )):
+        ch = [(f"valve orifice ({valve}.rated_flow_l_min)", kq * slope + 2.0 * kl),
+              (f"relief valve ({cyl}.relief_full_flow_l_min)", kr)]
+        if j == 0:
+            ch.append(("external leak (leakage.external_1_area_mm2 / input a_leak_ext1)",
+                       c * a_le1 * slope))
+        if j == 1:
+            ch.append(("external leak (leakage.external_2_area_mm2 / input a_leak_ext2)",
+                       c * a_le2 * slope))
+        paths.append(ch)
+    r_orif, key_orif = 0.0, ""
     for x in (lo, 0.0, hi):
-        v1 = p[ix.V01] + p[ix.A1] * x
-        v2 = p[ix.V02] - p[ix.A2] * x
-        v3 = p[ix.V03] - p[ix.A3] * x
-        v4 = p[ix.V04] + p[ix.A4] * x
-        vmin_t, vmin_l = min(v1, v2), min(v3, v4)
-        r_valve = max(r_valve, beta * g_valve_t / vmin_t, beta * g_valve_l / vmin_l)
-        r_relief = max(r_relief, beta * g_rt / vmin_t, beta * g_rl / vmin_l)
-        r_leak = max(r_leak, beta * g_int * (1.0 / v1 + 1.0 / v2) + beta * max(g_e1 / v1, g_e2 / v2))
-    # the orifice paths of one chamber add up; each is reported under its own field
-    r_orif = r_valve + r_leak + r_relief
-    share = {
-        "valve orifices (test_valve/load_valve.rated_flow_l_min, dead_volume_*_l)": r_valve,
-        "leak orifices (leakage.*_area_mm2 / inputs a_leak_int, a_leak_ext1, a_leak_ext2)": r_leak,
-        "relief valves (*_cylinder.relief_full_flow_l_min, relief_*_bar)": r_relief,
-    }
-    rates[max(share, key=share.get)] = r_orif
+        v = vols(x)
+        for j in range(4):
+            r = beta / v[j] * sum(g for _, g in paths[j])
+            name, g_big = max(paths[j], key=lambda e: e[1])
+            big = beta / v[j] * g_big
+            if j < 2 and g_int > 0.0:  # the internal leak's mode, beta G (1/V1 + 1/V2)
+                r_int = beta * g_int * (1.0 / v[0] + 1.0 / v[1])
+                r += r_int
+                if r_int > big:
+                    name, big = "internal leak (leakage.internal_area_mm2 / input a_leak_int)", r_int
+            if r > r_orif:
+                r_orif, key_orif = r, f"chamber {j + 1} orifices: {name}, {fields[j]}"
+    rates[key_orif] = r_orif
     k_split = COULOMB_SPLIT_FACTOR * mech.coulomb_velocity_mm_s * MM
     rates["friction (mechanics.viscous_friction_ns_m, coulomb_friction_n)"] = (b + fc / k_split) / m
     for name, v in (("test_valve", bench.test_valve), ("load_valve", bench.load_valve)):
@@ -302,8 +326,9 @@ def required_substeps(bench: Bench, sched: np.ndarray | None = None,
     if need > MAX_AUTO_SUBSTEPS and at_least < need:
         what = max(rates, key=rates.get)
         raise ConfigError(
-            f"the bench is too stiff for the fixed-step plant: {what} gives an eigenvalue of "
-            f"{rates[what]:.3g} 1/s, which needs {need} RK4 sub-steps per {dt * 1e3:g} ms sample "
+            f"the bench is too stiff for the fixed-step plant: its fastest mode, {what}, has "
+            f"an eigenvalue of {rates[what]:.3g} 1/s and needs {need} RK4 sub-steps per "
+            f"{dt * 1e3:g} ms sample "
             f"(automatic limit {MAX_AUTO_SUBSTEPS}); change that field, or set "
             f"simulation.plant_substeps >= {need} to accept the run time"
         )
