@@ -111,13 +111,12 @@ def test_natural_frequency_by_hand_at_25mm(bench, lossless):
     a2 = a1 - math.pi / 4 * 0.040**2
     a3 = math.pi / 4 * 0.040**2
     a4 = a3 - math.pi / 4 * 0.025**2
-    vd = 1.534e-3  # test side, calibrated
-    vd_load = 1.2e-3  # load side, assumed (docs/model.md)
+    vd = 1.534e-3
     x = 0.025
     v1 = a1 * 0.25 + vd + a1 * x
     v2 = a2 * 0.25 + vd - a2 * x
-    v3 = a3 * 0.20 + vd_load - a3 * x
-    v4 = a4 * 0.20 + vd_load + a4 * x
+    v3 = a3 * 0.20 + vd - a3 * x
+    v4 = a4 * 0.20 + vd + a4 * x
     beta, m = 7000 * BAR, 25.0
     w_test = math.sqrt(beta * (a1**2 / v1 + a2**2 / v2) / m)
     w_coupled = math.sqrt(beta * (a1**2 / v1 + a2**2 / v2 + a3**2 / v3 + a4**2 / v4) / m)
