@@ -141,6 +141,7 @@ def _scales(p: np.ndarray, sched: np.ndarray) -> np.ndarray:
     sc[[ix.XV_T, ix.XV_L]] = 1.0
     sc[ix.XVD_T] = p[ix.WN_T]  # 1/s
     sc[ix.XVD_L] = p[ix.WN_L]
+    sc[list(ix.VOID_STATES)] = 1e-6  # m3; cavitation voids (0 at any operating point)
     return sc
 
 
@@ -576,7 +577,8 @@ def step_comparison(
         derivative(y, u_t, u_l, op.sched, op.p, ds, q)
         return ds.copy()
 
-    atol = np.array([1e-10, 1e-10, 1e-2, 1e-2, 1e-2, 1e-2, 1e-10, 1e-8, 1e-10, 1e-8])
+    atol = np.array([1e-10, 1e-10, 1e-2, 1e-2, 1e-2, 1e-2, 1e-10, 1e-8, 1e-10, 1e-8,
+                     1e-12, 1e-12, 1e-12, 1e-12])  # + the 4 cavitation voids [m3]
     sol = solve_ivp(f, (0.0, duration), op.s.copy(), method="LSODA", t_eval=t, rtol=1e-9,
                     atol=atol)
     if not sol.success:
