@@ -22,8 +22,12 @@ def bench_file(tmp_path: Path, name: str = "bench.toml", **fields) -> Path:
     """The default bench with ``key = value`` lines replaced (value as TOML text)."""
     text = DEFAULT_BENCH.read_text()
     for key, value in fields.items():
-        text, n = re.subn(rf"(?m)^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", text, count=1)
+        section, _, key = key.rpartition("__")  # "load_cylinder__dead_volume_piston_l"
+        start = text.index(f"[{section}]") if section else 0
+        head, tail = text[:start], text[start:]
+        tail, n = re.subn(rf"(?m)^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", tail, count=1)
         assert n == 1, key
+        text = head + tail
     p = tmp_path / name
     p.write_text(text)
     return p

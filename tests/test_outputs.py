@@ -10,10 +10,10 @@ from __future__ import annotations
 import json
 
 import pytest
-from issue8_helpers import refused, run
 
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.outputs import MANIFEST, OutputFolder, write_files
+from issue8_helpers import refused, run
 
 
 def _leftovers(folder):

@@ -10,9 +10,9 @@ import json
 import math
 
 import pytest
-from issue8_helpers import bench_file, refused, run
 
 from hydraulic_ftc.config.loader import DATA_DIR
+from issue8_helpers import bench_file, refused, run
 
 SCEN = DATA_DIR / "scenarios"
 PRESETS = DATA_DIR / "presets"

@@ -182,7 +182,8 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
         folder.release()
         _fail(str(e))
         return
-    folder.release()
+    finally:  # also on an interrupt: lock and temporary folder go
+        folder.release()
     s = res.summary()
     table = _Table(title=escape(f"{res.meta['trajectory']} / {res.meta['controller']} "
                                f"({res.meta['duration_s']:.1f} s, {wall:.2f} s wall)"))

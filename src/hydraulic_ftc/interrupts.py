@@ -55,6 +55,17 @@ def handle_signals():
     old = {s: signal.signal(s, handler) for s in SIGNALS}
     try:
         yield
+    except Interrupted:
+        raise
+    except BaseException:
+        # a library may turn the KeyboardInterrupt into another error (numba does, when
+        # it arrives during compilation): the signal still wins
+        if fired:
+            raise Interrupted(fired[0]) from None
+        raise
+    else:
+        if fired:  # swallowed on the way (e.g. by a worker pool): never end with success
+            raise Interrupted(fired[0])
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -524,6 +524,8 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
         # the kernel writes t = (local k) dt; the time of sample k is k dt, as unchunked
         rows_done = (done + record_every - 1) // record_every
         rec[:rows_done, rc.C_T] = (np.arange(rows_done) * record_every) * prep.dt
+        if status == STATUS_ABORT and (done - 1) % record_every == 0:
+            rec[(done - 1) // record_every, rc.C_T] = 0.0  # that row was never recorded
     meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
                 status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
     if status == STATUS_NONFINITE or (status == STATUS_ABORT and not allow_abort):
