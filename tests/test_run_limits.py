@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from issue8_helpers import bench_file, refused, run
 
 from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
 from hydraulic_ftc.config import bench_with, load_bench
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.sim import simulate as S
+from issue8_helpers import bench_file, refused, run
 
 
 @pytest.mark.parametrize("duration", ["1e9", "1e6"])

@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-from issue8_helpers import bench_file
 
 import hydraulic_ftc
+from issue8_helpers import bench_file
 
 SRC = Path(hydraulic_ftc.__file__).resolve().parent.parent
 WAIT_S = 120  # generous bound for start-up on a loaded 2-core machine (not a timing test)
