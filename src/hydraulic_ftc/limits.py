@@ -81,8 +81,10 @@ def check_work(n_samples: int, n_sub: int, dt: float) -> None:
         raise ConfigError(
             f"run too long to compute: {n_samples} samples x {n_sub} RK4 sub-steps per "
             f"sample = {work:.3g} sub-steps, above the limit of {lim:.3g}; the sub-step count "
-            "follows the bench's stiffest mode (a small test_cylinder / load_cylinder "
-            "dead_volume_*_l, a large fluid.bulk_modulus_bar or mechanics.end_stop_stiffness_n_m"
-            ", a fast valve natural_frequency_rad_s) and sensors.sample_rate_hz; shorten "
-            "--duration, check those fields, or raise the limit with the environment "
-            "variable HFTC_MAX_SUBSTEPS")
+            "follows the bench's fastest mode over the sample period: small test_cylinder / "
+            "load_cylinder dead_volume_*_l, a large fluid.bulk_modulus_bar, a small "
+            "mechanics.moving_mass_kg, large mechanics.viscous_friction_ns_m / "
+            "coulomb_friction_n over coulomb_velocity_mm_s, mechanics.end_stop_stiffness_n_m "
+            "/ end_stop_damping_ns_m, fast valve natural_frequency_rad_s / damping, and "
+            "sensors.sample_rate_hz; shorten --duration, check those fields, or raise the "
+            "limit with the environment variable HFTC_MAX_SUBSTEPS")

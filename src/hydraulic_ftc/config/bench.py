@@ -144,7 +144,8 @@ class Sensors(_Strict):
         nyq = self.sample_rate_hz / 2
         for f in self.velocity_filter_hz:
             if not 0 < f < nyq:
-                raise ValueError(f"velocity_filter_hz values must be in (0, {nyq}) Hz, got {f}")
+                raise ValueError(f"velocity_filter_hz values must be in (0, {nyq:g}) Hz "
+                                 f"(half of sample_rate_hz = {self.sample_rate_hz:g}), got {f}")
         return self
 
 
