@@ -29,6 +29,14 @@ def test_huge_duration_is_refused_before_allocating(tmp_path, duration):
     assert not out.exists()
 
 
+def test_a_csv_spanning_a_huge_time_is_refused_before_resampling(tmp_path):
+    c = tmp_path / "long.csv"
+    c.write_text("t,x\n0,0\n1e7,0.01\n")
+    refused(run("simulate", "--trajectory", c, "--no-plot", "--out", tmp_path / "o"),
+            "run too large", "CSV")
+    assert not (tmp_path / "o").exists()
+
+
 def test_high_sample_rate_is_refused_naming_it(tmp_path):
     # sample_rate_hz = 1e7 wrote 4.3 GB for 2 s
     b = bench_file(tmp_path, sample_rate_hz="1e6")

@@ -851,6 +851,9 @@ def from_csv(path: str | Path, dt: float = DEFAULT_DT, name: str | None = None) 
             f"trajectory CSV {str(p)!r}: column 't' spans {t_src[-1]} s, less than one "
             f"sample period dt = {dt} s"
         )
+    from hydraulic_ftc.limits import check_memory
+
+    check_memory(t_src[-1] / dt + 1, dt)  # a CSV spanning 1e6 s: refused before the grid
     t = _grid(float(t_src[-1]), dt)
     t = t[t <= t_src[-1] * (1.0 + 1e-12)]
     out: dict[str, np.ndarray] = {}
