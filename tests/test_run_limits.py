@@ -79,7 +79,7 @@ def _both(prep, record_every=1, chunk=997, allow_abort=False):
     """The run as one kernel call and in chunks of ``chunk`` sub-steps."""
     old = S.CHUNK_SUBSTEPS
     try:
-        S.CHUNK_SUBSTEPS = 10**15
+        S.CHUNK_SUBSTEPS = None  # one kernel call for the whole run
         whole = S.run_prepared(prep, record_every, allow_abort=allow_abort)
         S.CHUNK_SUBSTEPS = chunk
         calls = []
@@ -108,6 +108,17 @@ def test_chunked_baseline_run_with_substeps_and_no_delay_is_bit_identical():
     whole, parts, calls = _both(prep, record_every=2, chunk=301)
     assert len(calls) > 10
     np.testing.assert_array_equal(whole.data, parts.data)
+
+
+@pytest.mark.parametrize("delay", [3, 10])
+def test_a_long_delay_line_is_stepped_sample_by_sample_bit_identically(delay):
+    b = bench_with(load_bench(), sensors={"control_delay_samples": delay})
+    prep = S.prepare(b, controller="iarc", scenario="coulomb_steps", trajectory="sine",
+                     duration=3.0, iarc=iarc_options(CampaignOptions()))
+    whole, parts, calls = _both(prep, record_every=2, chunk=500)
+    assert len(calls) >= 6
+    np.testing.assert_array_equal(whole.data, parts.data)
+    np.testing.assert_array_equal(whole.diag, parts.diag)
 
 
 def test_chunked_run_stops_at_the_same_sample_on_abort():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -442,20 +443,58 @@ def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarr
 CHUNK_SUBSTEPS = 20_000
 
 
-def chunk_samples(n_sub: int, record_every: int, delay: int) -> int | None:
-    """Samples per call of the compiled kernel (a multiple of ``record_every``); None: one
-    call for the whole run.
+def chunk_samples(n_sub: int, record_every: int, delay: int) -> int:
+    """Samples per call of the compiled kernel (a multiple of ``record_every``, or 1).
+
+    ``CHUNK_SUBSTEPS = None`` makes it one call for the whole run.
 
     Chunks reproduce the unchunked run bit for bit: the plant, sensor-lag, filter and
     controller states are carried in their arrays, and the one command the kernel's delay
     line holds across a chunk boundary (``delay`` <= 1, the bench's is 1) is passed as the
-    next chunk's initial command ``u0``. A longer delay line is internal to the kernel, so
-    such a run is not chunked (and cannot be interrupted before it ends).
+    next chunk's initial command ``u0``. A longer delay line lives inside the kernel: such
+    a run is stepped one sample per call (1 here), each call given the delayed command as
+    its ``u0`` -- exact as well, slower by the call overhead.
     """
+    if CHUNK_SUBSTEPS is None:
+        return sys.maxsize
     if delay > 1:
-        return None
+        return 1
     per = max(1, CHUNK_SUBSTEPS // max(n_sub, 1))
     return max(record_every, (per // record_every) * record_every)
+
+
+def _run_stepwise(prep, record_every, rec, rec_diag, s, lag, zv, cs, on_chunk):
+    """One kernel call per sample (delay line longer than one sample; see chunk_samples).
+
+    A call of one sample applies its ``u0`` (the kernel's delay line starts full of it), so
+    passing the command computed ``delay`` samples earlier reproduces the delay line.
+    """
+    from collections import deque
+
+    n = prep.ref.shape[0]
+    buf = np.zeros((1, rc.N_COLS))
+    buf_diag = np.zeros((1, rec_diag.shape[1]))
+    cmds = deque([np.zeros(2)] * prep.delay, maxlen=prep.delay)  # u_{k-d} .. u_{k-1}
+    status = STATUS_OK
+    every = max(1, CHUNK_SUBSTEPS // max(prep.n_sub, 1))
+    for k in range(n):
+        sl = slice(k, k + 1)
+        _, status = run_kernel(
+            s, lag, prep.p, prep.sched[sl], prep.ref[sl], prep.noise[sl], prep.sp, prep.vb,
+            prep.va, zv, prep.ctrl_id, prep.cp, cs, prep.u_profile[sl], prep.csched[sl],
+            prep.n_sub, prep.dt, prep.delay, cmds[0], 1, buf, buf_diag, prep.u_abort,
+        )
+        if status == STATUS_ABORT:  # stopped before recording this sample
+            return k + 1, status
+        if k % record_every == 0:
+            rec[k // record_every] = buf[0]
+            rec_diag[k // record_every] = buf_diag[0]
+        if status != STATUS_OK:
+            return k + 1, status
+        cmds.append(buf[0, rc.C_UCMD:rc.C_UCMD + 2].copy())
+        if on_chunk is not None and ((k + 1) % every == 0 or k + 1 == n):
+            on_chunk(k + 1, n)
+    return n, status
 
 
 def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False,
@@ -483,7 +522,7 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
     cs = prep.cs.copy()
     u0 = np.zeros(2)
     size = chunk_samples(prep.n_sub, record_every, prep.delay)
-    if size is None or size >= n:
+    if size >= n:
         done, status = run_kernel(
             s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
             prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt,
@@ -491,6 +530,9 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
         )
         if on_chunk is not None:
             on_chunk(int(done), n)
+    elif prep.delay > 1:
+        done, status = _run_stepwise(prep, record_every, rec, rec_diag, s, lag, zv, cs,
+                                     on_chunk)
     else:
         # every sample of a chunk is recorded into a scratch buffer (recording does not
         # touch the state), then every record_every-th row is kept: the last row gives the
@@ -521,6 +563,7 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
             u0 = buf[d - 1, rc.C_UCMD:rc.C_UCMD + 2].copy()
             if on_chunk is not None:
                 on_chunk(done, n)
+    if size < n:
         # the kernel writes t = (local k) dt; the time of sample k is k dt, as unchunked
         rows_done = (done + record_every - 1) // record_every
         rec[:rows_done, rc.C_T] = (np.arange(rows_done) * record_every) * prep.dt
