@@ -17,7 +17,7 @@ from scipy import signal
 
 from hydraulic_ftc.analysis.linear import operating_point
 from hydraulic_ftc.config import load_bench
-from hydraulic_ftc.control import force as fc
+from hydraulic_ftc.design import force as fc
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.physics import indices as ix
 

@@ -18,3 +18,7 @@ class TrajectoryError(HftcError):
 
 class SimulationError(HftcError):
     """A simulation could not be run or produced non-finite values."""
+
+
+class ControllerInputError(HftcError, TypeError):
+    """An array of the wrong dtype, shape or memory layout given to the compiled controller."""

@@ -88,25 +88,20 @@ def cases(opt: CampaignOptions) -> list[tuple[str, str]]:
 
 
 def iarc_options(opt: CampaignOptions):
-    from hydraulic_ftc.config.estimator import load_estimator
-    from hydraulic_ftc.control.setup import IarcOptions, iarc_settings
+    """IARC options of the campaign's preset names (resolved by control.settings / config)."""
+    from hydraulic_ftc.control.settings import iarc_options as _from_names
 
-    settings = iarc_settings(gains=opt.gains, ranges=opt.ranges,
-                             input_filter_hz=opt.input_filter_hz,
-                             pressure_filter_hz=opt.pressure_filter_hz)
-    est = None if opt.estimator is None else load_estimator(_preset(opt.estimator))
-    out = IarcOptions(settings=settings, estimator=est, force_preset=opt.force_controller)
-    _ = out.force_controller  # validate the name here, before any worker starts
-    return out
+    return _from_names(gains=opt.gains, ranges=opt.ranges, estimator=opt.estimator,
+                       force_controller=opt.force_controller,
+                       input_filter_hz=opt.input_filter_hz,
+                       pressure_filter_hz=opt.pressure_filter_hz)
 
 
 def _preset(name: str) -> str:
-    from hydraulic_ftc.config.iarc import PRESET_DIR
+    """Estimator preset name -> path (kept for callers; see config.presets)."""
+    from hydraulic_ftc.config.presets import estimator_preset_path
 
-    p = Path(name)
-    if p.suffix == ".toml" or p.exists():
-        return str(p)
-    return str(PRESET_DIR / f"estimator_{name}.toml")
+    return estimator_preset_path(name)
 
 
 # ------------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from hydraulic_ftc.analysis import linear as lin  # noqa: E402
 from hydraulic_ftc.config import Bench, bench_with, natural_frequency  # noqa: E402
-from hydraulic_ftc.control import force as fc  # noqa: E402
+from hydraulic_ftc.design import force as fc  # noqa: E402
 
 # 5.1.2 / fig. 5.5: the valve's natural frequency ranges over ~22.5-60 Hz with the opening
 VALVE_BAND_HZ = (22.5, 60.0)

@@ -1,9 +1,10 @@
 """Open-loop valve commands and the baseline controller, behind the common step interface.
 
 Every controller in :mod:`hydraulic_ftc.control` is a compiled ``step`` over plain arrays:
-``step(cp, cs, y, r, dt, u)`` with parameter vector ``cp``, mutable state ``cs``, measurement
-``y`` (indices ``Y_*``), reference ``r`` (indices ``R_*``), sample period ``dt`` and output
-``u = [u_test, u_load]``. The kernel dispatches on an integer controller id.
+parameter vector ``cp``, mutable state ``cs``, measurement ``y`` (indices ``Y_*``),
+reference ``r`` (indices ``R_*``), sample period ``dt`` and output ``u = [u_test, u_load]``;
+:func:`hydraulic_ftc.control.dispatch.controller_step` dispatches on an integer id and
+:mod:`hydraulic_ftc.control.api` is the public build / init / step.
 
 Baseline (ch. 7 is the real controller; this is the reference point to beat):
 
@@ -21,21 +22,28 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import command_for_flow
 
-# baseline parameter vector
-BP_KP = 0  # position gain [1/s]
-BP_KF = 1  # load force gain [m3/s/N]
-BP_F_REF = 2  # load cylinder force reference [N]
-BP_KQ_T = 3
-BP_KQ_L = 4
-BP_A1 = 5
-BP_A3 = 6
-BP_A4 = 7
-BP_DP_MIN = 8  # pressure-drop floor of the inversion [Pa]
-BP_DP_TR = 9
-N_BP = 10
+# baseline parameter vector (declared once; offsets generated). No state, no scratch.
+PARAMS = Layout("baseline_params", [
+    Field("kp", 1, "1/s", "position gain"),
+    Field("kf", 1, "m3/(s N)", "load force gain"),
+    Field("f_ref", 1, "N", "load cylinder force reference"),
+    Field("kq_t", 1, "m3/(s sqrt(Pa))", "test valve flow gain"),
+    Field("kq_l", 1, "m3/(s sqrt(Pa))", "load valve flow gain"),
+    Field("a1", 1, "m2", "test cylinder piston area"),
+    Field("a3", 1, "m2", "load cylinder piston area"),
+    Field("a4", 1, "m2", "load cylinder rod-side area"),
+    Field("dp_min", 1, "Pa", "pressure-drop floor of the inversion"),
+    Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
+])
+STATE = Layout("baseline_state", [])
+SCRATCH = Layout("baseline_scratch", [])
+BP_KP, BP_KF, BP_F_REF, BP_KQ_T, BP_KQ_L, BP_A1, BP_A3, BP_A4, BP_DP_MIN, BP_DP_TR = (
+    PARAMS.offset(n) for n in PARAMS.names())
+N_BP = PARAMS.size
 
 
 @dataclass(frozen=True)

@@ -24,37 +24,46 @@ import numpy as np
 from numba import njit
 
 from hydraulic_ftc.config.iarc import L_MIN, IarcSettings
+from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import reg_sqrt
 
-# --- parameter vector of the law -----------------------------------------------------------
-IP_K1 = 0
-IP_K2 = 1
-IP_K3 = 2
-IP_KSCALE = 3
-IP_EPS2 = 4
-IP_EPS3 = 5
-IP_H2 = 6
-IP_H3 = 7
-IP_KC = 8  # S(x2) = tanh(x2 / kc) [m/s]
-IP_A1 = 9
-IP_A2 = 10
-IP_V01 = 11
-IP_V02 = 12
-IP_KQ = 13
-IP_DP_MIN = 14
-IP_DP_TR = 15
-N_IP = 16
+# --- parameter vector of the law (declared once; offsets generated) ---------------------
+LAW_PARAMS = Layout("iarc_law_params", [
+    Field("k1", 1, "1/s", "position error gain (7.10)"),
+    Field("k2", 1, "Ns/m", "velocity error gain (7.17)"),
+    Field("k3", 1, "m2/(s N)", "force error gain (7.48)"),
+    Field("k_scale", 1, "1/m", "z2 coupling scale of (7.118)"),
+    Field("eps2", 1, "N m/s", "robust term smoothing (7.21)"),
+    Field("eps3", 1, "N m2/s", "robust term smoothing (7.53)"),
+    Field("h2", 1, "N", "robust gain (7.24)"),
+    Field("h3", 1, "m2/s", "robust gain (7.55)"),
+    Field("kc", 1, "m/s", "S(x2) = tanh(x2 / kc)"),
+    Field("a1", 1, "m2", "test cylinder piston area"),
+    Field("a2", 1, "m2", "test cylinder rod-side area"),
+    Field("v01", 1, "m3", "chamber 1 volume at x = 0"),
+    Field("v02", 1, "m3", "chamber 2 volume at x = 0"),
+    Field("kq", 1, "m3/(s sqrt(Pa))", "test valve flow gain"),
+    Field("dp_min", 1, "Pa", "pressure-drop floor of the valve inversion"),
+    Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
+])
+(IP_K1, IP_K2, IP_K3, IP_KSCALE, IP_EPS2, IP_EPS3, IP_H2, IP_H3, IP_KC, IP_A1, IP_A2, IP_V01,
+ IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR) = (LAW_PARAMS.offset(n) for n in LAW_PARAMS.names())
+N_IP = LAW_PARAMS.size
 
-# --- outputs of one law evaluation (diagnostics) -----------------------------------------
-LO_U = 0
-LO_Z1 = 1
-LO_Z2 = 2
-LO_Z3 = 3
-LO_ALPHA2 = 4
-LO_QL = 5
-LO_DALPHA2C = 6
-N_LO = 7
+# --- outputs of one law evaluation (scratch, shown as diagnostics) ------------------------
+LAW_OUT = Layout("iarc_law_out", [
+    Field("u", 1, "-", "command before saturation"),
+    Field("z1", 1, "m", "position error (7.8)"),
+    Field("z2", 1, "m/s", "velocity error (7.9)"),
+    Field("z3", 1, "N", "force error"),
+    Field("alpha2", 1, "N", "virtual force (7.15)"),
+    Field("q_l", 1, "m2/s", "flow demand (7.46)"),
+    Field("dalpha2c", 1, "N/s", "calculable derivative of alpha2 (7.35)"),
+])
+LO_U, LO_Z1, LO_Z2, LO_Z3, LO_ALPHA2, LO_QL, LO_DALPHA2C = (
+    LAW_OUT.offset(n) for n in LAW_OUT.names())
+N_LO = LAW_OUT.size
 
 
 def robust_gains(settings: IarcSettings, p: np.ndarray) -> tuple[float, float]:

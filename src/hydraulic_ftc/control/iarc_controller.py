@@ -12,8 +12,11 @@ Per sample:
 3. the measured inputs of the law are low-pass filtered (15 Hz first order, ch. 11.2);
 4. the IARC law (:func:`hydraulic_ftc.control.iarc.iarc_law`) gives the test valve command.
 
-Parameters and state live in two flat arrays (``cp``, ``cs``) with the offsets below, so the
-step has the uniform controller signature of :mod:`hydraulic_ftc.control.baseline`.
+Parameters, persistent state and per-sample scratch live in three flat float64 arrays
+(``cp``, ``cs``, ``cw``) whose layouts (:data:`PARAMS`, :data:`STATE`, :data:`SCRATCH`) are
+declared once below; the offsets used by the compiled step are generated from them, and
+the same tables name the values for recordings and checkpoints (docs/controller_api.md).
+The step has the uniform controller signature of :mod:`hydraulic_ftc.control.dispatch`.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from numba import njit
 from hydraulic_ftc.control import iarc_estimator as est
 from hydraulic_ftc.control.force import force_step, reference_force
 from hydraulic_ftc.control.iarc import (
+    LAW_OUT,
+    LAW_PARAMS,
     LO_ALPHA2,
     LO_DALPHA2C,
     LO_QL,
@@ -33,6 +38,7 @@ from hydraulic_ftc.control.iarc import (
     N_LO,
     iarc_law,
 )
+from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.dsp import iir_step
 from hydraulic_ftc.physics import indices as ix
 
@@ -59,42 +65,95 @@ D_ACTIVE = 14
 D_EPS = 15
 D_XF = 18
 
-# --- parameter vector cp ------------------------------------------------------------------------
-P_LAW = 0  # N_IP law parameters (control.iarc)
-P_IN_B = P_LAW + N_IP  # input filter (b0, b1, a0, a1) of a 1st-order low-pass: x, v, ref
-P_IN_A = P_IN_B + 2
-P_PR_B = P_IN_A + 2  # the same for the pressures p1, p2, ps, pt
-P_PR_A = P_PR_B + 2
-P_FILT_REF = P_PR_A + 2  # 1.0: the reference passes the x/v filter too (no phase error)
-P_LOAD_B = P_FILT_REF + 1  # force controller, 5 + 5 coefficients (padded)
-N_LOAD = 5
-P_LOAD_A = P_LOAD_B + N_LOAD
-P_KFF = P_LOAD_A + N_LOAD  # load-valve velocity feed-forward [1/(m/s)]
-P_KC_REF = P_KFF + 1  # tanh scale of the emulated Coulomb friction [m/s]
-P_A3 = P_KC_REF + 1  # load cylinder areas [m2]
-P_A4 = P_A3 + 1
-P_EST_ON = P_A4 + 1  # 1.0: estimator runs; 0.0: theta_hat held
-P_EST = P_EST_ON + 1  # estimator parameters (iarc_estimator.N_EP)
-N_CP = P_EST + est.N_EP
-
-# --- state vector cs -----------------------------------------------------------------------------
-S_IN = 0  # input filter states (6 channels: x, v, p1, p2, ps, pt; 1 value each)
-S_REFF = 6  # reference filter states (4: x, v, a, jerk)
-S_THETA = 10  # theta_hat (7) used by the law
-S_DTHETA = 17  # its rate (7)
-S_UPREV = 24  # previous commands (2)
-S_LOADZ = 26  # force controller state (N_LOAD - 1)
-S_INIT = S_LOADZ + N_LOAD - 1  # 0 until the first sample initialised the filters
-S_SCRATCH = S_INIT + 1  # per-sample scratch: filtered inputs (6), reference (4), law (N_LO)
-S_EST = S_SCRATCH + 10 + N_LO  # estimator state (iarc_estimator.N_ES)
-N_CS = S_EST + est.N_ES
+# --- parameters, state and scratch: declared once, offsets generated --------------------------
+N_LOAD = 5  # force controller: 5 + 5 coefficients (padded)
+PARAMS = Layout("iarc_params", [
+    Field("law", N_IP, "-", "law parameters (control.iarc.LAW_PARAMS)", sub=LAW_PARAMS),
+    Field("in_b", 2, "-", "input low-pass numerator (x, v, reference)"),
+    Field("in_a", 2, "-", "input low-pass denominator"),
+    Field("pr_b", 2, "-", "pressure low-pass numerator (p1, p2, ps, pt)"),
+    Field("pr_a", 2, "-", "pressure low-pass denominator"),
+    Field("filt_ref", 1, "flag", "1: the reference passes the x/v filter too"),
+    Field("load_b", N_LOAD, "1/N", "force controller numerator (E.7)"),
+    Field("load_a", N_LOAD, "-", "force controller denominator"),
+    Field("k_ff", 1, "1/(m/s)", "load-valve velocity feed-forward"),
+    Field("kc_ref", 1, "m/s", "tanh scale of the emulated Coulomb friction"),
+    Field("a3", 1, "m2", "load cylinder piston area"),
+    Field("a4", 1, "m2", "load cylinder rod-side area"),
+    Field("est_on", 1, "flag", "1: estimator runs; 0: theta_hat held"),
+    Field("est", est.N_EP, "-", "estimator parameters", sub=est.PARAMS),
+])
+STATE = Layout("iarc_state", [
+    Field("in_filt", 6, "SI", "input filter states: x, v, p1, p2, ps, pt"),
+    Field("ref_filt", 4, "SI", "reference filter states: x, v, a, jerk"),
+    Field("theta", 7, "SI", "theta_hat used by the law"),
+    Field("dtheta", 7, "SI/s", "its rate"),
+    Field("u_prev", 2, "-", "previous commands (test, load)"),
+    Field("load_z", N_LOAD - 1, "-", "force controller state"),
+    Field("initialised", 1, "flag", "0 until the first sample initialised the filters"),
+    Field("est", est.N_ES, "-", "estimator state", sub=est.STATE),
+])
+SCRATCH = Layout("iarc_scratch", [
+    Field("filt", 6, "SI", "filtered inputs of the law"),
+    Field("ref", 4, "SI", "(filtered) reference of the law"),
+    Field("law", N_LO, "-", "law outputs", sub=LAW_OUT),
+    Field("est", est.N_EW, "-", "estimator scratch", sub=est.SCRATCH),
+])
+N_CP = PARAMS.size
+N_CS = STATE.size
+N_CW = SCRATCH.size
+P_LAW = PARAMS.offset("law")
+P_IN_B = PARAMS.offset("in_b")
+P_IN_A = PARAMS.offset("in_a")
+P_PR_B = PARAMS.offset("pr_b")
+P_PR_A = PARAMS.offset("pr_a")
+P_FILT_REF = PARAMS.offset("filt_ref")
+P_LOAD_B = PARAMS.offset("load_b")
+P_LOAD_A = PARAMS.offset("load_a")
+P_KFF = PARAMS.offset("k_ff")
+P_KC_REF = PARAMS.offset("kc_ref")
+P_A3 = PARAMS.offset("a3")
+P_A4 = PARAMS.offset("a4")
+P_EST_ON = PARAMS.offset("est_on")
+P_EST = PARAMS.offset("est")
+S_IN = STATE.offset("in_filt")
+S_REFF = STATE.offset("ref_filt")
+S_THETA = STATE.offset("theta")
+S_DTHETA = STATE.offset("dtheta")
+S_UPREV = STATE.offset("u_prev")
+S_LOADZ = STATE.offset("load_z")
+S_INIT = STATE.offset("initialised")
+S_EST = STATE.offset("est")
+W_FILT = SCRATCH.offset("filt")
+W_REF = SCRATCH.offset("ref")
+W_LAW = SCRATCH.offset("law")
+W_EST = SCRATCH.offset("est")
 
 
 IN_CHANNELS = (ix.Y_POS, ix.Y_VEL, ix.Y_P1, ix.Y_P2, ix.Y_PS, ix.Y_PT)
 
 
 @njit(cache=True, error_model="numpy")
-def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
+def init_filters(cp, cs, cw, y, r):
+    """Start the input, reference and estimator filters at measurement ``y``, reference ``r``
+    (steady state: no start transient); the step does it at its first sample."""
+    lp = cp[P_LAW:P_LAW + N_IP]
+    b_in = cp[P_IN_B:P_IN_B + 2]
+    b_pr = cp[P_PR_B:P_PR_B + 2]
+    ep = cp[P_EST:P_EST + est.N_EP]
+    es = cs[S_EST:S_EST + est.N_ES]
+    ew = cw[W_EST:W_EST + est.N_EW]
+    for i in range(6):
+        b0 = b_in[0] if i < 2 else b_pr[0]
+        cs[S_IN + i] = (1.0 - b0) * y[IN_CHANNELS[i]]
+    for i in range(4):
+        cs[S_REFF + i] = (1.0 - b_in[0]) * r[i]
+    est.init_state(ep, es, ew, y, lp)
+    cs[S_INIT] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     """One sample of the whole IARC controller; writes u = [u_test, u_load] and ``diag``."""
     lp = cp[P_LAW:P_LAW + N_IP]
     b_in = cp[P_IN_B:P_IN_B + 2]
@@ -103,14 +162,9 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
     a_pr = cp[P_PR_A:P_PR_A + 2]
     ep = cp[P_EST:P_EST + est.N_EP]
     es = cs[S_EST:S_EST + est.N_ES]
+    ew = cw[W_EST:W_EST + est.N_EW]
     if cs[S_INIT] == 0.0:  # start all filters at the first measurement: no start transient
-        for i in range(6):
-            b0 = b_in[0] if i < 2 else b_pr[0]
-            cs[S_IN + i] = (1.0 - b0) * y[IN_CHANNELS[i]]
-        for i in range(4):
-            cs[S_REFF + i] = (1.0 - b_in[0]) * r[i]
-        est.init_state(ep, es, y, lp)
-        cs[S_INIT] = 1.0
+        init_filters(cp, cs, cw, y, r)
     # 1. load side: (B.2), (E.7) + feed-forward, on raw load pressures (11.2: no filter)
     f_ref = reference_force(r[ix.R_ACC], r[ix.R_VEL], csched_k[CS_M_EMU], csched_k[CS_B_EMU],
                             csched_k[CS_FC_EMU], cp[P_KC_REF])
@@ -122,25 +176,25 @@ def iarc_step(cp, cs, y, r, csched_k, dt, u, diag):
     dth = cs[S_DTHETA:S_DTHETA + 7]
     active = 0.0
     if cp[P_EST_ON] > 0.5:
-        active = est.step(ep, es, y, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3])
+        active = est.step(ep, es, ew, y, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3])
     else:
         for i in range(7):
             dth[i] = 0.0
     # 3. first-order low-pass on the law's inputs (11.2); the reference through the same
     #    filter as x and v, so the filter's delay does not become a tracking error
-    f = cs[S_SCRATCH:S_SCRATCH + 6]  # scratch views: no allocation in the 1 kHz step
+    f = cw[W_FILT:W_FILT + 6]  # scratch views: no allocation in the 1 kHz step
     for i in range(6):
         if i < 2:
             f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
         else:
             f[i] = iir_step(b_pr, a_pr, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
-    rf = cs[S_SCRATCH + 6:S_SCRATCH + 10]
+    rf = cw[W_REF:W_REF + 4]
     for i in range(4):
         rf[i] = iir_step(b_in, a_in, cs[S_REFF + i:S_REFF + i + 1], r[i])
         if cp[P_FILT_REF] < 0.5:
             rf[i] = r[i]
     # 4. the law (7.1, 7.118)
-    lo = cs[S_SCRATCH + 10:S_SCRATCH + 10 + N_LO]
+    lo = cw[W_LAW:W_LAW + N_LO]
     u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], rf, lo)
     cs[S_UPREV] = u[0]
     cs[S_UPREV + 1] = u[1]

@@ -36,8 +36,15 @@ from hydraulic_ftc.control.iarc import (
     IP_V01,
     IP_V02,
 )
+from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.estimation.filters import butter_svf, svf_bank_step
-from hydraulic_ftc.estimation.rls import INFO_RESETS, fuse_theta5, rls_step
+from hydraulic_ftc.estimation.rls import (
+    INFO_RESETS,
+    INFO_SIZE,
+    fuse_theta5,
+    rls_step,
+    rls_work_size,
+)
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import valve_flows
 
@@ -45,43 +52,78 @@ ORDER = 3  # (7.73)
 N_CH = 9  # filter-bank channels
 C_FL, C_X2, C_S, C_Y2, C_X3, C_A1V1, C_Y3, C_X4, C_A2V2 = range(N_CH)
 SIZES = (4, 2, 2)
-
-# --- parameter vector ep ---------------------------------------------------------------------
-E_AD = 0  # ORDER x ORDER
-E_BD = E_AD + ORDER * ORDER
-E_VGATE = E_BD + ORDER  # [m/s]
-E_AGATE = E_VGATE + 1  # [m/s2]
-E_RLS = E_AGATE + 1  # per estimator: nu, alpha, rho_max, rho_min, gamma0, min, max, rate max
+THETA_SEL = ((0, 1, 2, 3), (4, 5), (4, 6))  # which theta each estimator holds
 
 
-def _rls_block(n: int) -> int:
-    return 4 + 4 * n
+def _rls_params(n: int) -> Layout:
+    return Layout(f"rls{n}_params", [
+        Field("nu", 1, "-", "normalisation factor (7.87)"),
+        Field("alpha", 1, "1/s", "forgetting factor (7.88)"),
+        Field("rho_max", 1, "SI", "largest eigenvalue of Gamma (7.91)"),
+        Field("rho_min", 1, "SI", "reset threshold (7.90)"),
+        Field("gamma0", n, "SI", "diagonal of Gamma(0) (7.89)"),
+        Field("theta_min", n, "SI", "projection lower bounds"),
+        Field("theta_max", n, "SI", "projection upper bounds"),
+        Field("theta_dot_max", n, "SI/s", "rate limits (7.91)"),
+    ])
 
 
-_EP_OFF = []
-_o = E_RLS
-for _n in SIZES:
-    _EP_OFF.append(_o)
-    _o += _rls_block(_n)
-N_EP = _o
-EP1, EP2, EP3 = _EP_OFF
-
-# --- state vector es --------------------------------------------------------------------------
-S_Z = 0  # N_CH x ORDER filter states
+def _rls_state(n: int) -> Layout:
+    return Layout(f"rls{n}_state", [
+        Field("theta", n, "SI", "estimate"),
+        Field("gamma", n * n, "SI", "adaptation gain Gamma, row major (7.88)"),
+        Field("theta_dot", n, "SI/s", "estimate rate of the last update"),
+        Field("info", INFO_SIZE, "count", "covariance resets, flags of the last call",
+              kind="int64"),
+    ])
 
 
-def _state_block(n: int) -> int:
-    return n + n * n + n + (n * n + n) + 2  # theta, Gamma, theta_dot, work, info (int64 view)
+PARAMS = Layout("estimator_params", [
+    Field("ad", ORDER * ORDER, "-", "state-variable filter, discrete A (row major) (7.73)"),
+    Field("bd", ORDER, "-", "state-variable filter, discrete B"),
+    Field("v_gate", 1, "m/s", "excitation gate on |filtered velocity|"),
+    Field("a_gate", 1, "m/s2", "excitation gate on |filtered acceleration|"),
+    *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
+      for i, n in enumerate(SIZES)],
+])
+STATE = Layout("estimator_state", [
+    Field("svf", N_CH * ORDER, "SI", "filter-bank states, channel major (7.73)-(7.76)"),
+    *[Field(f"rls{i + 1}", _rls_state(n).size, "-", f"estimator {i + 1}", sub=_rls_state(n))
+      for i, n in enumerate(SIZES)],
+])
+SCRATCH = Layout("estimator_scratch", [
+    Field("raw", N_CH, "SI", "raw channel values (7.70)-(7.72)"),
+    Field("phi1", 4, "SI", "regressor (7.77)"),
+    Field("phi2", 2, "SI", "regressor (7.78)"),
+    Field("phi3", 2, "SI", "regressor (7.79)"),
+    *[Field(f"work{i + 1}", rls_work_size(n), "-", f"RLS {i + 1} scratch")
+      for i, n in enumerate(SIZES)],
+])
+N_EP = PARAMS.size
+N_ES = STATE.size
+N_EW = SCRATCH.size
 
-
-_ES_OFF = []
-_o = S_Z + N_CH * ORDER
-for _n in SIZES:
-    _ES_OFF.append(_o)
-    _o += _state_block(_n)
-S_SCR = _o  # per-sample scratch: raw channels (N_CH) and the regressors (4 + 2 + 2)
-N_ES = _o + N_CH + 8
-ES1, ES2, ES3 = _ES_OFF
+# offsets for the compiled code (module constants: numba folds them)
+E_AD = PARAMS.offset("ad")
+E_BD = PARAMS.offset("bd")
+E_VGATE = PARAMS.offset("v_gate")
+E_AGATE = PARAMS.offset("a_gate")
+EP1, EP2, EP3 = (PARAMS.offset(f"rls{i}") for i in (1, 2, 3))
+S_Z = STATE.offset("svf")
+ES1, ES2, ES3 = (STATE.offset(f"rls{i}") for i in (1, 2, 3))
+W_RAW = SCRATCH.offset("raw")
+W_PHI1 = SCRATCH.offset("phi1")
+W_PHI2 = SCRATCH.offset("phi2")
+W_PHI3 = SCRATCH.offset("phi3")
+W_WORK1, W_WORK2, W_WORK3 = (SCRATCH.offset(f"work{i}") for i in (1, 2, 3))
+# inside an RLS state block of n parameters: theta, gamma, theta_dot, info
+R_GAMMA1 = 4  # n = 4
+R_TDOT1 = 4 + 16
+R_INFO1 = 4 + 16 + 4
+R_GAMMA2 = 2  # n = 2
+R_TDOT2 = 2 + 4
+R_INFO2 = 2 + 4 + 2
+assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(2).offset("info") == R_INFO2
 
 
 def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float) -> np.ndarray:
@@ -90,28 +132,31 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float) ->
 
     if settings is None:
         settings = load_estimator()
-    ep = np.zeros(N_EP)
+    ep = PARAMS.zeros()
     ad, bd = butter_svf(settings.cutoff_hz, dt, ORDER)
-    ep[E_AD:E_AD + ORDER * ORDER] = ad.ravel()
-    ep[E_BD:E_BD + ORDER] = bd
+    PARAMS.view(ep, "ad")[:] = ad.ravel()
+    PARAMS.view(ep, "bd")[:] = bd
     ep[E_VGATE] = settings.velocity_gate_m_s
     ep[E_AGATE] = settings.acceleration_gate_m_s2
-    idx = ((0, 1, 2, 3), (4, 5), (4, 6))
-    for off, n, arr, sel in zip(_EP_OFF, SIZES, settings.arrays(), idx, strict=True):
-        ep[off:off + 4] = (arr.nu, arr.alpha, arr.rho_max, arr.rho_min)
-        ep[off + 4:off + 4 + n] = arr.gamma0
-        ep[off + 4 + n:off + 4 + 2 * n] = theta_min[list(sel)]
-        ep[off + 4 + 2 * n:off + 4 + 3 * n] = theta_max[list(sel)]
-        ep[off + 4 + 3 * n:off + 4 + 4 * n] = arr.theta_dot_max
+    for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
+        blk = f"rls{i + 1}."
+        ep[PARAMS.slice(blk + "nu").start] = arr.nu
+        ep[PARAMS.slice(blk + "alpha").start] = arr.alpha
+        ep[PARAMS.slice(blk + "rho_max").start] = arr.rho_max
+        ep[PARAMS.slice(blk + "rho_min").start] = arr.rho_min
+        PARAMS.view(ep, blk + "gamma0")[:] = arr.gamma0
+        PARAMS.view(ep, blk + "theta_min")[:] = theta_min[list(sel)]
+        PARAMS.view(ep, blk + "theta_max")[:] = theta_max[list(sel)]
+        PARAMS.view(ep, blk + "theta_dot_max")[:] = arr.theta_dot_max
     return ep
 
 
 def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
     """theta_hat(0) and Gamma(0) = diag(gamma0) (7.89) of the three estimators."""
-    idx = ((0, 1, 2, 3), (4, 5), (4, 6))
-    for eo, so, n, sel in zip(_EP_OFF, _ES_OFF, SIZES, idx, strict=True):
-        es[so:so + n] = theta0[list(sel)]
-        es[so + n:so + n + n * n] = np.diag(ep[eo + 4:eo + 4 + n]).ravel()
+    for i, sel in enumerate(THETA_SEL):
+        blk = f"rls{i + 1}."
+        STATE.view(es, blk + "theta")[:] = theta0[list(sel)]
+        STATE.view(es, blk + "gamma")[:] = np.diag(PARAMS.view(ep, blk + "gamma0")).ravel()
 
 
 @njit(cache=True, error_model="numpy")
@@ -134,9 +179,9 @@ def _signals(y, u_prev, lp, raw):
 
 
 @njit(cache=True, error_model="numpy")
-def init_state(ep, es, y, lp):
+def init_state(ep, es, ew, y, lp):
     """Filters at steady state on the first measurement (valve closed, u = 0)."""
-    raw = np.empty(N_CH)
+    raw = ew[W_RAW:W_RAW + N_CH]
     _signals(y, 0.0, lp, raw)
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     for i in range(N_CH):
@@ -146,12 +191,11 @@ def init_state(ep, es, y, lp):
 
 
 @njit(cache=True, error_model="numpy")
-def _run_rls(ep, es, eo, so, n, phi, yv, dt, update):
+def _run_rls(ep, es, work, eo, so, n, phi, yv, dt, update):
     theta = es[so:so + n]
     gamma = es[so + n:so + n + n * n].reshape((n, n))
     tdot = es[so + n + n * n:so + 2 * n + n * n]
-    work = es[so + 2 * n + n * n:so + 3 * n + 2 * n * n]
-    info = es[so + 3 * n + 2 * n * n:so + 3 * n + 2 * n * n + 2].view(np.int64)
+    info = es[so + 2 * n + n * n:so + 2 * n + n * n + 2].view(np.int64)
     b = eo + 4
     return rls_step(theta, gamma, phi, yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
                     ep[b:b + n], ep[b + n:b + 2 * n], ep[b + 2 * n:b + 3 * n],
@@ -159,12 +203,12 @@ def _run_rls(ep, es, eo, so, n, phi, yv, dt, update):
 
 
 @njit(cache=True, error_model="numpy")
-def step(ep, es, y, u_prev, lp, dt, th, dth, eps_out):
+def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     """One estimator sample; writes the law's theta_hat ``th`` and rates ``dth``.
 
     Returns 1.0 when the estimators updated (excitation gate open), else 0.0.
     """
-    raw = es[S_SCR:S_SCR + N_CH]  # scratch views: no allocation in the 1 kHz step
+    raw = ew[W_RAW:W_RAW + N_CH]  # scratch views: no allocation in the 1 kHz step
     _signals(y, u_prev, lp, raw)
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     ad = ep[E_AD:E_AD + ORDER * ORDER].reshape((ORDER, ORDER))
@@ -172,40 +216,39 @@ def step(ep, es, y, u_prev, lp, dt, th, dth, eps_out):
     svf_bank_step(ad, bd, z, raw)
     x2f, ax2f = z[C_X2, 0], z[C_X2, 1]
     update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE]
-    phi1 = es[S_SCR + N_CH:S_SCR + N_CH + 4]
+    phi1 = ew[W_PHI1:W_PHI1 + 4]
     phi1[0] = ax2f  # s x2f  (7.77)
     phi1[1] = x2f
     phi1[2] = z[C_S, 0]
     phi1[3] = -1.0  # (-1)_f of a constant
-    eps_out[0] = _run_rls(ep, es, EP1, ES1, 4, phi1, z[C_FL, 0], dt, update)
-    phi2 = es[S_SCR + N_CH + 4:S_SCR + N_CH + 6]
+    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 20], EP1, ES1, 4, phi1,
+                          z[C_FL, 0], dt, update)
+    phi2 = ew[W_PHI2:W_PHI2 + 2]
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
-    eps_out[1] = _run_rls(ep, es, EP2, ES2, 2, phi2, z[C_Y2, 0], dt, update)
-    phi3 = es[S_SCR + N_CH + 6:S_SCR + N_CH + 8]
+    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 6], EP2, ES2, 2, phi2,
+                          z[C_Y2, 0], dt, update)
+    phi3 = ew[W_PHI3:W_PHI3 + 2]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
-    eps_out[2] = _run_rls(ep, es, EP3, ES3, 2, phi3, z[C_Y3, 0], dt, update)
+    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 6], EP3, ES3, 2, phi3,
+                          z[C_Y3, 0], dt, update)
     for i in range(4):
         th[i] = es[ES1 + i]
-        dth[i] = es[ES1 + 4 + 16 + i]
-    g2 = es[ES2 + 2]  # Gamma_2[0, 0]
-    g3 = es[ES3 + 2]
+        dth[i] = es[ES1 + R_TDOT1 + i]
+    g2 = es[ES2 + R_GAMMA2]  # Gamma_2[0, 0]
+    g3 = es[ES3 + R_GAMMA2]
     th[4] = fuse_theta5(es[ES2], g2, es[ES3], g3)
     w2 = 1.0 / g2
     w3 = 1.0 / g3
-    dth[4] = (w2 * es[ES2 + 2 + 4] + w3 * es[ES3 + 2 + 4]) / (w2 + w3)
+    dth[4] = (w2 * es[ES2 + R_TDOT2] + w3 * es[ES3 + R_TDOT2]) / (w2 + w3)
     th[5] = es[ES2 + 1]
-    dth[5] = es[ES2 + 2 + 4 + 1]
+    dth[5] = es[ES2 + R_TDOT2 + 1]
     th[6] = es[ES3 + 1]
-    dth[6] = es[ES3 + 2 + 4 + 1]
+    dth[6] = es[ES3 + R_TDOT2 + 1]
     return 1.0 if update else 0.0
 
 
 def resets(es: np.ndarray) -> tuple[int, int, int]:
     """Covariance resets so far (7.90) of the three estimators."""
-    out = []
-    for so, n in zip(_ES_OFF, SIZES, strict=True):
-        o = so + 3 * n + 2 * n * n
-        out.append(int(es[o:o + 2].view(np.int64)[INFO_RESETS]))
-    return tuple(out)
+    return tuple(int(STATE.view(es, f"rls{i}.info")[INFO_RESETS]) for i in (1, 2, 3))

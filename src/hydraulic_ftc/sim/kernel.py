@@ -3,14 +3,17 @@
 Per sample k (period dt, default 1 ms):
 
 1. the sensors are sampled from the plant state (:func:`hydraulic_ftc.sensors.measure`);
-2. the controller computes a new command (:func:`hydraulic_ftc.control.dispatch.controller_step`);
-3. the command is limited to [-1, 1] and enters a delay line of ``delay`` samples (ch. 10);
+2. the controller and its supervisor compute the commands
+   (:func:`hydraulic_ftc.control.dispatch.control_step`, the step every driver calls): the
+   supervisor limits them to [-1, 1], latches on its checks (the kernel then stops with
+   STATUS_ABORT) and runs the delay line of the control delay (ch. 10);
 4. the row is recorded;
 5. the plant is advanced by ``n_sub`` RK4 sub-steps with the applied command held, the
    pressure-sensor lag advancing with it.
 
 The same :func:`control_sample` is used by the scipy reference path in
 :mod:`hydraulic_ftc.sim.reference`, so the two differ only in how the plant is integrated.
+The only safety logic is the supervisor's (:mod:`hydraulic_ftc.control.supervisor`).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hydraulic_ftc.control.dispatch import controller_step
+from hydraulic_ftc.control.dispatch import control_step
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import chamber_flows, rk4_step
 from hydraulic_ftc.sensors import SP_ALPHA, lag_update, measure
@@ -30,11 +33,13 @@ STATUS_ABORT = 2
 
 
 @njit(cache=True, error_model="numpy")
-def control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, csched,
-                   dt, y, u, diag):
-    """Sensors then controller at sample k; writes ``y``, the new command ``u``, ``diag``."""
+def control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, sup, cs, cw, ss, ref,
+                   u_profile, csched, dt, y, u, u_app, diag):
+    """Sensors, controller and supervisor at sample k; writes ``y``, the commands computed
+    ``u`` and applied ``u_app``, ``diag``; returns the supervisor's latched reason."""
     measure(s, lag, noise[k], sp, vb, va, zv, y)
-    controller_step(ctrl_id, cp, cs, y, ref[k], u_profile[k], csched[k], dt, u, diag)
+    return control_step(ctrl_id, cp, sup, cs, cw, ss, y, ref[k], u_profile[k], csched[k], dt,
+                        u, u_app, diag)
 
 
 @njit(cache=True, error_model="numpy")
@@ -61,23 +66,20 @@ def record_row(rec, row, t, s, y, u_app, u_cmd, r, sched_k, p, q):
 
 @njit(cache=True, error_model="numpy")
 def run_kernel(
-    s, lag, p, sched, ref, noise, sp, vb, va, zv, ctrl_id, cp, cs, u_profile, csched,
-    n_sub, dt, delay, u0, rec_every, rec, rec_diag, u_abort,
+    s, lag, p, sched, ref, noise, sp, vb, va, zv, ctrl_id, cp, sup, cs, cw, ss, u_profile, csched,
+    n_sub, dt, rec_every, rec, rec_diag,
 ):
     """Run ``ref.shape[0]`` samples in place on ``s``; returns (samples done, status).
 
     ``rec`` has one row per ``rec_every`` samples (columns: :data:`record.COLUMNS`),
-    ``rec_diag`` the controller's diagnostics on the same rows. The run stops early with
-    STATUS_ABORT when |u_test| exceeds ``u_abort`` (a tuning run's early exit, D.2).
+    ``rec_diag`` the controller's diagnostics on the same rows. ``sup``/``ss`` are the
+    supervisor's parameters and state (delay line included); the run stops early with
+    STATUS_ABORT when the supervisor latches (e.g. |u_test| above the abort limit, a tuning
+    run's early exit, D.2); the reason stays in ``ss``.
     """
     n = ref.shape[0]
     h = dt / n_sub
     alpha = sp[SP_ALPHA]
-    nb = delay + 1
-    ubuf = np.empty((nb, 2))
-    for i in range(nb):
-        ubuf[i, 0] = u0[0]
-        ubuf[i, 1] = u0[1]
     y = np.zeros(ix.N_MEAS)
     diag = np.zeros(rec_diag.shape[1])
     u = np.zeros(2)
@@ -89,16 +91,10 @@ def run_kernel(
     tmp = np.empty(ix.N_STATE)
     q = np.empty(4)
     for k in range(n):
-        control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, cs, ref, u_profile, csched,
-                       dt, y, u, diag)
-        if abs(u[0]) > u_abort or not np.isfinite(u[0]):
+        reason = control_sample(k, s, lag, noise, sp, vb, va, zv, ctrl_id, cp, sup, cs, cw, ss,
+                                ref, u_profile, csched, dt, y, u, u_app, diag)
+        if reason != 0:
             return k + 1, STATUS_ABORT
-        u[0] = min(max(u[0], -1.0), 1.0)  # the valve range (5.21): commands are limited here
-        u[1] = min(max(u[1], -1.0), 1.0)
-        ubuf[k % nb, 0] = u[0]
-        ubuf[k % nb, 1] = u[1]
-        u_app[0] = ubuf[(k + 1) % nb, 0]
-        u_app[1] = ubuf[(k + 1) % nb, 1]
         if k % rec_every == 0:
             row = k // rec_every
             record_row(rec, row, k * dt, s, y, u_app, u, ref[k], sched[k], p, q)

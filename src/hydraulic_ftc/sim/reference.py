@@ -1,7 +1,8 @@
 """Reference path: the same closed loop with the plant integrated by scipy ``solve_ivp``.
 
 Same plant derivative (:func:`hydraulic_ftc.physics.rig.derivative`), same sensors and
-controller (:func:`hydraulic_ftc.sim.kernel.control_sample`), same delay line; only the
+controller and supervisor (:func:`hydraulic_ftc.sim.kernel.control_sample`), same delay
+line; only the
 integration differs: a stiff implicit solver (Radau by default) with tight tolerances over
 each control period, restarted at every sample because the held command jumps there.
 The pressure-sensor lag is advanced at the kernel's sub-step instants from the solver's
@@ -13,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from hydraulic_ftc.control.supervisor import make_state, status
+from hydraulic_ftc.errors import SimulationError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import clamp_state, derivative
 from hydraulic_ftc.sensors import SP_ALPHA, lag_update
@@ -35,8 +38,8 @@ def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
     lag = prep.lag0.copy()
     zv = prep.zv.copy()
     cs = prep.cs.copy()
-    nb = prep.delay + 1
-    ubuf = np.zeros((nb, 2))
+    cw = prep.cw.copy()
+    ss = make_state(prep.sup)
     y = np.zeros(ix.N_MEAS)
     u = np.zeros(2)
     u_app = np.zeros(2)
@@ -48,11 +51,12 @@ def run_reference(prep: Prepared, method: str = "Radau", rtol: float = 1e-8,
     sub_t = np.arange(1, n_sub + 1) * (dt / n_sub)
     nfev = 0
     for k in range(n):
-        control_sample(k, s, lag, prep.noise, prep.sp, prep.vb, prep.va, zv, prep.ctrl_id,
-                       prep.cp, cs, prep.ref, prep.u_profile, prep.csched, dt, y, u, diag)
-        u = np.clip(u, -1.0, 1.0)  # as the kernel: commands limited to the valve range
-        ubuf[k % nb] = u
-        u_app[:] = ubuf[(k + 1) % nb]
+        reason = control_sample(k, s, lag, prep.noise, prep.sp, prep.vb, prep.va, zv,
+                                prep.ctrl_id, prep.cp, prep.sup, cs, cw, ss, prep.ref,
+                                prep.u_profile, prep.csched, dt, y, u, u_app, diag)
+        if reason != 0:
+            st = status(ss)
+            raise SimulationError(f"supervisor latched ({st['reason_name']}) at sample {k}")
         sched_k = prep.sched[k]
         record_row(rec, k, k * dt, s, y, u_app, u, prep.ref[k], sched_k, prep.p, q)
         ut, ul = float(u_app[0]), float(u_app[1])

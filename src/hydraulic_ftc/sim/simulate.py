@@ -19,10 +19,13 @@ from hydraulic_ftc.config.derived import (
     sensor_params,
 )
 from hydraulic_ftc.config.scenario import Scenario, load_scenario
+from hydraulic_ftc.control import api
 from hydraulic_ftc.control import iarc_controller as ic
-from hydraulic_ftc.control.baseline import BaselineGains, baseline_params
+from hydraulic_ftc.control.baseline import BaselineGains
 from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, CTRL_BASELINE, CTRL_IARC
-from hydraulic_ftc.control.setup import IarcOptions, describe, iarc_arrays
+from hydraulic_ftc.control.settings import IarcOptions
+from hydraulic_ftc.control.supervisor import SupervisorSettings, make_state, status
+from hydraulic_ftc.design import controller_settings, velocity_feedforward_gain
 from hydraulic_ftc.dsp import initial_state_for_constant
 from hydraulic_ftc.errors import ConfigError, SimulationError, TrajectoryError
 from hydraulic_ftc.physics import indices as ix
@@ -61,6 +64,9 @@ class Prepared:
     lag0: np.ndarray
     u_abort: float = np.inf
     meta: dict[str, Any] = field(default_factory=dict)
+    sup: np.ndarray | None = None  # supervisor parameters (control.supervisor.PARAMS)
+    cw: np.ndarray | None = None  # controller scratch
+    params: api.Params | None = None  # the built controller (layouts, diagnostics names)
 
 
 def initial_state(p: np.ndarray, sched_row: np.ndarray, x0: float) -> np.ndarray:
@@ -189,6 +195,7 @@ def prepare(
     scenario: Scenario | str | None = None,
     iarc: IarcOptions | None = None,
     u_abort: float = np.inf,
+    supervisor: SupervisorSettings | None = None,
 ) -> Prepared:
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
@@ -247,20 +254,23 @@ def prepare(
     elif valve_profile is not None:
         raise ConfigError("valve_profile is only used with controller 'open_loop'")
     ctrl_id = CONTROLLER_IDS[controller]
-    cs = np.zeros(1)
     ctrl_meta: dict[str, Any] = {}
-    if ctrl_id == CTRL_BASELINE:
-        cp = baseline_params(p, gains or BaselineGains())
-    elif ctrl_id == CTRL_IARC:
+    if ctrl_id == CTRL_IARC:
         iarc = iarc or IarcOptions()
         if iarc.initial is None:
             if scenario is None:
                 raise ConfigError("controller 'iarc' needs a scenario or initial estimates")
             iarc = IarcOptions(**{**iarc.__dict__, "initial": scenario.initial_estimates})
-        cp, cs = iarc_arrays(bench, p, dt, iarc)
-        ctrl_meta = describe(iarc, cp)
-    else:
-        cp = np.zeros(1)
+    if supervisor is None:  # the simulator's behaviour: clip, abort above u_abort or on NaN
+        supervisor = SupervisorSettings.simulation(float(u_abort), sens.delay_samples)
+    elif supervisor.delay_samples != sens.delay_samples:
+        raise ConfigError(f"supervisor delay_samples {supervisor.delay_samples} differs from "
+                          f"the bench's control delay {sens.delay_samples}")
+    params = api.build(controller_settings(bench, controller, iarc=iarc, baseline=gains,
+                                           supervisor=supervisor))
+    cp, cs = params.cp, params.cs0
+    if ctrl_id == CTRL_IARC:
+        ctrl_meta = params.meta
     n_sub = bench.simulation.plant_substeps if substeps is None else int(substeps)
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
@@ -312,6 +322,9 @@ def prepare(
         lag0=lag0,
         u_abort=float(u_abort),
         meta=meta,
+        sup=params.sp,
+        cw=params.scratch_layout.zeros(),
+        params=params,
     )
 
 
@@ -336,6 +349,11 @@ def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarr
     return out
 
 
+def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions):
+    """(cp, cs0) of the IARC for ``opt`` on ``bench`` (tuning rebuilds these per run)."""
+    return api.iarc_arrays(bench, p, dt, opt, velocity_feedforward_gain(bench))
+
+
 def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False) -> Result:
     """Run the compiled kernel on a prepared problem (inputs are not modified)."""
     from hydraulic_ftc.sim.result import Result
@@ -350,16 +368,23 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
     lag = prep.lag0.copy()
     zv = prep.zv.copy()
     cs = prep.cs.copy()
-    done, status = run_kernel(
+    cw = prep.cw.copy()
+    ss = make_state(prep.sup)
+    done, st = run_kernel(
         s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
-        prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt, prep.delay,
-        np.zeros(2), record_every, rec, rec_diag, prep.u_abort,
+        prep.ctrl_id, prep.cp, prep.sup, cs, cw, ss, prep.u_profile, prep.csched, prep.n_sub,
+        prep.dt, record_every, rec, rec_diag,
     )
     meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
-                status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
-    if status == STATUS_NONFINITE or (status == STATUS_ABORT and not allow_abort):
-        what = ("the state became non-finite" if status == STATUS_NONFINITE
-                else f"|test valve command| exceeded {prep.u_abort}")
+                status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(st, "non-finite"))
+    if st == STATUS_ABORT:
+        meta["supervisor"] = status(ss)
+    if st == STATUS_NONFINITE or (st == STATUS_ABORT and not allow_abort):
+        sup = status(ss)
+        what = ("the state became non-finite" if st == STATUS_NONFINITE
+                else f"|test valve command| exceeded {prep.u_abort}"
+                if sup["reason_name"] == "command_limit"
+                else f"the supervisor latched ({sup['reason_name']})")
         raise SimulationError(
             f"{what} at t = {done * prep.dt:.4f} s "
             f"(controller {prep.meta['controller']}); check gains and inputs"

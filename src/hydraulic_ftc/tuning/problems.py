@@ -268,8 +268,7 @@ def _run(ctx: _Context, iarc, record_every: int):
     Returns (result or None, status, fraction done). The arrays of the controller are
     rebuilt by the same ``iarc_arrays`` that ``prepare`` calls; nothing else differs.
     """
-    from hydraulic_ftc.control.setup import iarc_arrays
-    from hydraulic_ftc.sim.simulate import run_prepared
+    from hydraulic_ftc.sim.simulate import iarc_arrays, run_prepared
 
     prep = ctx.prep
     opt = iarc
