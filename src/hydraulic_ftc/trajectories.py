@@ -16,7 +16,7 @@ Public API
 ----------
 Trajectory, TrajectoryError (re-exported), TRAJECTORY_NAMES,
 optimisation, pulse, sine, mixed, constant, from_csv, to_csv, make,
-validate, check_within_stroke.
+validate, check_within_stroke, ReferenceSource (one sample at a time, for the runtime).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from hydraulic_ftc.errors import TrajectoryError
 
 __all__ = [
     "TRAJECTORY_NAMES",
+    "ReferenceSource",
     "Trajectory",
     "TrajectoryError",
     "check_within_stroke",
@@ -949,3 +950,90 @@ def make(
     if duration is not None:
         call["duration"] = duration
     return builder(**call)
+
+
+# --------------------------------------------------------------------------------------
+# per-sample source (the real-time runtime)
+# --------------------------------------------------------------------------------------
+
+
+class ReferenceSource:
+    """The reference one sample at a time: r(k) = (x, v, a, jerk), the simulator's ref rows.
+
+    Built from any :class:`Trajectory` (a named one, :meth:`from_name`, or a CSV file,
+    :meth:`from_csv`), evaluated and validated once when loaded, as the thesis's runtime
+    reads its trajectory file once before the loop (app. E.1); a sample is then an O(1)
+    copy into the caller's buffer, no allocation. Row k equals row k of the array the
+    simulator precomputes (``column_stack([x, v, a, j])``). After the last sample the source
+    holds the final position at rest (v = a = jerk = 0).
+
+    ::
+
+        src = ReferenceSource.from_name("sine", duration=20)
+        r = np.empty(4)
+        while src.next(r):      # False once the trajectory has ended (r then holds)
+            u, diag = api.step(params, state, y, r)
+    """
+
+    def __init__(self, traj: Trajectory):
+        validate(traj)
+        self.name = traj.name
+        self.dt = traj.dt
+        self._table = np.ascontiguousarray(np.column_stack([traj.x, traj.v, traj.a, traj.j]),
+                                           dtype=np.float64)
+        self._table.flags.writeable = False
+        self._hold = np.array([traj.x[-1], 0.0, 0.0, 0.0])
+        self._k = 0
+
+    @classmethod
+    def from_name(cls, name: str, duration: float | None = None, dt: float = DEFAULT_DT,
+                  x0: float = 0.0, **kwargs: object) -> ReferenceSource:
+        """A built-in trajectory (:func:`make`)."""
+        return cls(make(name, duration=duration, dt=dt, x0=x0, **kwargs))
+
+    @classmethod
+    def from_csv(cls, path: str | Path, dt: float = DEFAULT_DT) -> ReferenceSource:
+        """A trajectory from a CSV file (:func:`from_csv`)."""
+        return cls(from_csv(path, dt=dt))
+
+    def __len__(self) -> int:
+        return self._table.shape[0]
+
+    @property
+    def k(self) -> int:
+        """Index of the sample :meth:`next` gives next."""
+        return self._k
+
+    @property
+    def finished(self) -> bool:
+        return self._k >= self._table.shape[0]
+
+    @property
+    def first(self) -> np.ndarray:
+        """r(0), e.g. for the runtime's slow move to the start point."""
+        return self._table[0].copy()
+
+    def reset(self, k: int = 0) -> None:
+        if not (isinstance(k, (int, np.integer)) and k >= 0):
+            raise TrajectoryError(f"reset: k must be an integer >= 0, got {k!r}")
+        self._k = int(k)
+
+    def at(self, k: int, out: np.ndarray | None = None) -> np.ndarray:
+        """r(k) written into ``out`` (a new array if None); k past the end: the hold row."""
+        if k < 0:
+            raise TrajectoryError(f"sample index must be >= 0, got {k}")
+        row = self._table[k] if k < self._table.shape[0] else self._hold
+        if out is None:
+            return row.copy()
+        out[:] = row
+        return out
+
+    def next(self, out: np.ndarray) -> bool:
+        """Write r(k) into ``out`` and advance; False (``out`` = hold row) after the end."""
+        k = self._k
+        if k < self._table.shape[0]:
+            out[:] = self._table[k]
+            self._k = k + 1
+            return True
+        out[:] = self._hold
+        return False

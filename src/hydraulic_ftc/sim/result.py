@@ -5,15 +5,36 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hydraulic_ftc.analysis.metrics import tracking_summary
 from hydraulic_ftc.config import Bench
+from hydraulic_ftc.errors import HftcError
 from hydraulic_ftc.sim import record as rc
+
+# Reports come from the layer above (analysis): the package's __init__ registers them with
+# use_reports(); sim never imports analysis. Either can be passed per call instead.
+_REPORTS: dict[str, Callable | None] = {"summary": None, "plot": None}
+
+
+def use_reports(summary: Callable | None = None, plot: Callable | None = None) -> None:
+    """Register the summary (``f(columns) -> dict``) and plot (``f(columns, path, title)``)
+    functions :meth:`Result.summary` and :meth:`Result.save` use by default."""
+    if summary is not None:
+        _REPORTS["summary"] = summary
+    if plot is not None:
+        _REPORTS["plot"] = plot
+
+
+def _report(name: str, given: Callable | None) -> Callable:
+    fn = given or _REPORTS[name]
+    if fn is None:
+        raise HftcError(f"no {name} function registered (import hydraulic_ftc, or pass one)")
+    return fn
 
 
 @dataclass
@@ -55,9 +76,12 @@ class Result:
     def t(self) -> np.ndarray:
         return self["t"]
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, summarise: Callable | None = None) -> dict[str, Any]:
+        """Tracking summary (default: analysis.metrics.tracking_summary, registered)."""
+        if summarise is not None:
+            return summarise(self.as_dict())
         if self._summary is None:
-            self._summary = tracking_summary(self.as_dict())
+            self._summary = _report("summary", None)(self.as_dict())
         return self._summary
 
     def to_parquet(self, path: str | Path) -> Path:
@@ -81,14 +105,15 @@ class Result:
         pq.write_table(table, path)
         return Path(path)
 
-    def save(self, outdir: str | Path, plot: bool = True) -> dict[str, Path]:
+    def save(self, outdir: str | Path, plot: bool = True,
+             plot_fn: Callable | None = None) -> dict[str, Path]:
         """Write ``timeseries.parquet``, ``summary.json`` and ``figure.png`` into ``outdir``.
 
-        Files are written to a temporary folder first and moved in at the end, so a failure
-        leaves nothing half-written.
+        ``plot_fn(columns, path, title=...)`` draws the figure (default: the registered
+        analysis.plots.plot_run). Files are written to a temporary folder first and moved in
+        at the end, so a failure leaves nothing half-written.
         """
-        from hydraulic_ftc.analysis.plots import plot_run
-
+        plot_run = _report("plot", plot_fn) if plot else None
         outdir = Path(outdir)
         outdir.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=outdir.parent))
