@@ -346,19 +346,26 @@ def step(params: Params, state: State, y: np.ndarray, r: np.ndarray, dt: float |
     diag : ndarray
         Diagnostics (``params.diag_names``), ``state.diag``, reused likewise.
     """
-    _check_vec("y", y, N_MEAS)
-    _check_vec("r", r, N_REF)
     if sched is None:
         sched = state._sched0
-    else:
-        _check_vec("sched", sched, N_SCHED)
     if u_profile is None:
         u_profile = state._prof0
-    else:
+    # lengths here (the compiled code does not bounds-check); dtype, dimensions and memory
+    # layout by the fixed signature itself: a mismatch is numba's TypeError, turned into a
+    # clear ControllerInputError below (no per-call cost when the arrays are right)
+    try:
+        if (len(y) != N_MEAS or len(r) != N_REF or len(sched) != N_SCHED
+                or len(u_profile) != 2):
+            raise TypeError
+        control_step(params.ctrl_id, params.cp, params.sp, state.cs, state.cw, state.ss, y,
+                     r, u_profile, sched, params.dt if dt is None else float(dt), state.u_cmd,
+                     state.u_app, state.diag)
+    except TypeError:
+        _check_vec("y", y, N_MEAS)
+        _check_vec("r", r, N_REF)
+        _check_vec("sched", sched, N_SCHED)
         _check_vec("u_profile", u_profile, 2)
-    control_step(params.ctrl_id, params.cp, params.sp, state.cs, state.cw, state.ss, y, r,
-                 u_profile, sched, params.dt if dt is None else float(dt), state.u_cmd,
-                 state.u_app, state.diag)
+        raise
     return state.u_app, state.diag
 
 
