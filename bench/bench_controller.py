@@ -230,7 +230,7 @@ def main() -> None:
     sys.path.insert(0, str(HERE))
     from bench_simulator import machine, merge_results
 
-    entry = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+    entry = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
              "machine": machine()}
     entry["step"] = step_times(args.duration)
     entry["build"] = {"after": build_times(SRC)}

@@ -453,3 +453,27 @@ def test_build_needs_no_python_control_or_matplotlib():
                          check=True, env={**__import__("os").environ,
                                           "PYTHONPATH": str(SRC.parent)})
     assert out.stdout.strip() == "[]"
+
+
+def test_out_of_range_sensor_gives_the_safe_command_in_the_same_sample():
+    """Issue 9's reaction figure at the API: the sample with the bad sensor already returns
+    the safe command (no delay line on a bench)."""
+    sup = sv.SupervisorSettings(pressure_max_pa=250e5, safe_command=(0.0, 0.0))
+    ctl = api.Controller(controller_settings(kind="baseline", supervisor=sup))
+    r = np.array([0.05, 0.1, 0.0, 0.0])  # far from y: a large command
+    u, _ = ctl.step(_good_y(), r)
+    assert abs(u[0]) > 0.1 and not ctl.latched
+    u, _ = ctl.step(_bad_y(ix.Y_P1, 300e5), r)
+    assert list(u) == [0.0, 0.0] and ctl.state.reason == sv.PRESSURE_LIMIT
+    assert ctl.step(_good_y(), r)[0].tolist() == [0.0, 0.0]  # latched
+    ctl.reset()
+    assert abs(ctl.step(_good_y(), r)[0][0]) > 0.1
+
+
+def test_reference_path_uses_the_same_supervisor():
+    from hydraulic_ftc.sim.reference import run_reference
+
+    prep = prepare(trajectory=tr.sine(duration=0.2, ramp_time=0.1), noise=False,
+                   u_abort=1e-3)
+    with pytest.raises(HftcError, match="supervisor latched \\(command_limit\\)"):
+        run_reference(prep, n_samples=100)
