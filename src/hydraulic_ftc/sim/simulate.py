@@ -21,10 +21,13 @@ from hydraulic_ftc.config.derived import (
     sensor_params,
 )
 from hydraulic_ftc.config.scenario import Scenario, load_scenario
+from hydraulic_ftc.control import api
 from hydraulic_ftc.control import iarc_controller as ic
-from hydraulic_ftc.control.baseline import BaselineGains, baseline_params
+from hydraulic_ftc.control.baseline import BaselineGains
 from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, CTRL_BASELINE, CTRL_IARC
-from hydraulic_ftc.control.setup import IarcOptions, describe, iarc_arrays
+from hydraulic_ftc.control.settings import IarcOptions
+from hydraulic_ftc.control.supervisor import SupervisorSettings, make_state, status
+from hydraulic_ftc.design import controller_settings, velocity_feedforward_gain
 from hydraulic_ftc.dsp import initial_state_for_constant
 from hydraulic_ftc.errors import ConfigError, SimulationError, TrajectoryError
 from hydraulic_ftc.physics import indices as ix
@@ -64,6 +67,9 @@ class Prepared:
     u_abort: float = np.inf
     u0: np.ndarray = field(default_factory=lambda: np.zeros(2))  # delay line start (commands)
     meta: dict[str, Any] = field(default_factory=dict)
+    sup: np.ndarray | None = None  # supervisor parameters (control.supervisor.PARAMS)
+    cw: np.ndarray | None = None  # controller scratch
+    params: api.Params | None = None  # the built controller (layouts, diagnostics names)
 
 
 def initial_state(p: np.ndarray, sched_row: np.ndarray, x0: float) -> np.ndarray:
@@ -235,6 +241,7 @@ def prepare(
     scenario: Scenario | str | None = None,
     iarc: IarcOptions | None = None,
     u_abort: float = np.inf,
+    supervisor: SupervisorSettings | None = None,
 ) -> Prepared:
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
@@ -306,21 +313,24 @@ def prepare(
     elif valve_profile is not None:
         raise ConfigError("valve_profile is only used with controller 'open_loop'")
     ctrl_id = CONTROLLER_IDS[controller]
-    cs = np.zeros(1)
     ctrl_meta: dict[str, Any] = {}
-    if ctrl_id == CTRL_BASELINE:
-        cp = baseline_params(p, gains or BaselineGains())
-    elif ctrl_id == CTRL_IARC:
+    if ctrl_id == CTRL_IARC:
         iarc = iarc or IarcOptions()
         _check_iarc_rates(iarc, dt)
         if iarc.initial is None:
             if scenario is None:
                 raise ConfigError("controller 'iarc' needs a scenario or initial estimates")
             iarc = IarcOptions(**{**iarc.__dict__, "initial": scenario.initial_estimates})
-        cp, cs = iarc_arrays(bench, p, dt, iarc)
-        ctrl_meta = describe(iarc, cp)
-    else:
-        cp = np.zeros(1)
+    if supervisor is None:  # the simulator's behaviour: clip, abort above u_abort or on NaN
+        supervisor = SupervisorSettings.simulation(float(u_abort), sens.delay_samples)
+    elif supervisor.delay_samples != sens.delay_samples:
+        raise ConfigError(f"supervisor delay_samples {supervisor.delay_samples} differs from "
+                          f"the bench's control delay {sens.delay_samples}")
+    params = api.build(controller_settings(bench, controller, iarc=iarc, baseline=gains,
+                                           supervisor=supervisor))
+    cp, cs = params.cp, params.cs0
+    if ctrl_id == CTRL_IARC:
+        ctrl_meta = params.meta
     n_sub = bench.simulation.plant_substeps if substeps is None else int(substeps)
     if n_sub < 1:
         raise ConfigError("substeps must be >= 1")
@@ -377,6 +387,9 @@ def prepare(
         u_abort=float(u_abort),
         u0=u0,
         meta=meta,
+        sup=params.sp,
+        cw=params.scratch_layout.zeros(),
+        params=params,
     )
 
 
@@ -485,58 +498,22 @@ def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarr
 CHUNK_SUBSTEPS = 20_000
 
 
-def chunk_samples(n_sub: int, record_every: int, delay: int) -> int:
-    """Samples per call of the compiled kernel (a multiple of ``record_every``, or 1).
+def chunk_samples(n_sub: int, record_every: int) -> int:
+    """Samples per call of the compiled kernel (a multiple of ``record_every``).
 
-    ``CHUNK_SUBSTEPS = None`` makes it one call for the whole run.
-
-    Chunks reproduce the unchunked run bit for bit: the plant, sensor-lag, filter and
-    controller states are carried in their arrays, and the one command the kernel's delay
-    line holds across a chunk boundary (``delay`` <= 1, the bench's is 1) is passed as the
-    next chunk's initial command ``u0``. A longer delay line lives inside the kernel: such
-    a run is stepped one sample per call (1 here), each call given the delayed command as
-    its ``u0`` -- exact as well, slower by the call overhead.
+    ``CHUNK_SUBSTEPS = None`` makes it one call for the whole run. Chunks reproduce the
+    unchunked run bit for bit: plant, sensor-lag, filter, controller and supervisor states
+    (the delay line included) live in their arrays, which the next chunk continues.
     """
     if CHUNK_SUBSTEPS is None:
         return sys.maxsize
-    if delay > 1:
-        return 1
     per = max(1, CHUNK_SUBSTEPS // max(n_sub, 1))
     return max(record_every, (per // record_every) * record_every)
 
 
-def _run_stepwise(prep, record_every, rec, rec_diag, s, lag, zv, cs, on_chunk):
-    """One kernel call per sample (delay line longer than one sample; see chunk_samples).
-
-    A call of one sample applies its ``u0`` (the kernel's delay line starts full of it), so
-    passing the command computed ``delay`` samples earlier reproduces the delay line.
-    """
-    from collections import deque
-
-    n = prep.ref.shape[0]
-    buf = np.zeros((1, rc.N_COLS))
-    buf_diag = np.zeros((1, rec_diag.shape[1]))
-    cmds = deque([np.zeros(2)] * prep.delay, maxlen=prep.delay)  # u_{k-d} .. u_{k-1}
-    status = STATUS_OK
-    every = max(1, CHUNK_SUBSTEPS // max(prep.n_sub, 1))
-    for k in range(n):
-        sl = slice(k, k + 1)
-        _, status = run_kernel(
-            s, lag, prep.p, prep.sched[sl], prep.ref[sl], prep.noise[sl], prep.sp, prep.vb,
-            prep.va, zv, prep.ctrl_id, prep.cp, cs, prep.u_profile[sl], prep.csched[sl],
-            prep.n_sub, prep.dt, prep.delay, cmds[0], 1, buf, buf_diag, prep.u_abort,
-        )
-        if status == STATUS_ABORT:  # stopped before recording this sample
-            return k + 1, status
-        if k % record_every == 0:
-            rec[k // record_every] = buf[0]
-            rec_diag[k // record_every] = buf_diag[0]
-        if status != STATUS_OK:
-            return k + 1, status
-        cmds.append(buf[0, rc.C_UCMD:rc.C_UCMD + 2].copy())
-        if on_chunk is not None and ((k + 1) % every == 0 or k + 1 == n):
-            on_chunk(k + 1, n)
-    return n, status
+def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions):
+    """(cp, cs0) of the IARC for ``opt`` on ``bench`` (tuning rebuilds these per run)."""
+    return api.iarc_arrays(bench, p, dt, opt, velocity_feedforward_gain(bench))
 
 
 def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = False,
@@ -562,60 +539,40 @@ def run_prepared(prep: Prepared, record_every: int = 1, allow_abort: bool = Fals
     lag = prep.lag0.copy()
     zv = prep.zv.copy()
     cs = prep.cs.copy()
-    u0 = np.ascontiguousarray(prep.u0, dtype=float).copy()
-    size = chunk_samples(prep.n_sub, record_every, prep.delay)
-    if size >= n:
-        done, status = run_kernel(
-            s, lag, prep.p, prep.sched, prep.ref, prep.noise, prep.sp, prep.vb, prep.va, zv,
-            prep.ctrl_id, prep.cp, cs, prep.u_profile, prep.csched, prep.n_sub, prep.dt,
-            prep.delay, u0, record_every, rec, rec_diag, prep.u_abort,
+    cw = prep.cw.copy()
+    ss = make_state(prep.sup, prep.u0)
+    size = chunk_samples(prep.n_sub, record_every)
+    done, st = 0, STATUS_OK
+    for k0 in range(0, n, size):
+        k1 = min(k0 + size, n)
+        sl = slice(k0, k1)
+        r0 = k0 // record_every  # size is a multiple of record_every: rows line up
+        d, st = run_kernel(
+            s, lag, prep.p, prep.sched[sl], prep.ref[sl], prep.noise[sl], prep.sp, prep.vb,
+            prep.va, zv, prep.ctrl_id, prep.cp, prep.sup, cs, cw, ss, prep.u_profile[sl],
+            prep.csched[sl], prep.n_sub, prep.dt, record_every, rec[r0:], rec_diag[r0:],
         )
+        done = k0 + int(d)
+        if st != STATUS_OK:
+            break
         if on_chunk is not None:
-            on_chunk(int(done), n)
-    elif prep.delay > 1:
-        done, status = _run_stepwise(prep, record_every, rec, rec_diag, s, lag, zv, cs,
-                                     on_chunk)
-    else:
-        # every sample of a chunk is recorded into a scratch buffer (recording does not
-        # touch the state), then every record_every-th row is kept: the last row gives the
-        # command the delay line carries into the next chunk
-        buf = np.zeros((size, rc.N_COLS))
-        buf_diag = np.zeros((size, n_dcol))
-        done, status = 0, STATUS_OK
-        for k0 in range(0, n, size):
-            k1 = min(k0 + size, n)
-            sl = slice(k0, k1)
-            d, status = run_kernel(
-                s, lag, prep.p, prep.sched[sl], prep.ref[sl], prep.noise[sl], prep.sp,
-                prep.vb, prep.va, zv, prep.ctrl_id, prep.cp, cs, prep.u_profile[sl],
-                prep.csched[sl], prep.n_sub, prep.dt, prep.delay, u0, 1, buf, buf_diag,
-                prep.u_abort,
-            )
-            d = int(d)
-            if status == STATUS_ABORT:  # the kernel stops before recording that sample
-                buf[d - 1] = 0.0
-                buf_diag[d - 1] = 0.0
-            r0 = k0 // record_every
-            rows = (d + record_every - 1) // record_every
-            rec[r0:r0 + rows] = buf[:d:record_every]
-            rec_diag[r0:r0 + rows] = buf_diag[:d:record_every]
-            done = k0 + d
-            if status != STATUS_OK:
-                break
-            u0 = buf[d - 1, rc.C_UCMD:rc.C_UCMD + 2].copy()
-            if on_chunk is not None:
-                on_chunk(done, n)
+            on_chunk(done, n)
     if size < n:
         # the kernel writes t = (local k) dt; the time of sample k is k dt, as unchunked
         rows_done = (done + record_every - 1) // record_every
         rec[:rows_done, rc.C_T] = (np.arange(rows_done) * record_every) * prep.dt
-        if status == STATUS_ABORT and (done - 1) % record_every == 0:
+        if st == STATUS_ABORT and (done - 1) % record_every == 0:
             rec[(done - 1) // record_every, rc.C_T] = 0.0  # that row was never recorded
     meta = dict(prep.meta, record_every=record_every, samples_done=int(done),
-                status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(status, "non-finite"))
-    if status == STATUS_NONFINITE or (status == STATUS_ABORT and not allow_abort):
-        what = ("the state became non-finite" if status == STATUS_NONFINITE
-                else f"|test valve command| exceeded {prep.u_abort}")
+                status={STATUS_OK: "ok", STATUS_ABORT: "aborted"}.get(st, "non-finite"))
+    if st == STATUS_ABORT:
+        meta["supervisor"] = status(ss)
+    if st == STATUS_NONFINITE or (st == STATUS_ABORT and not allow_abort):
+        sup = status(ss)
+        what = ("the state became non-finite" if st == STATUS_NONFINITE
+                else f"|test valve command| exceeded {prep.u_abort}"
+                if sup["reason_name"] == "command_limit"
+                else f"the supervisor latched ({sup['reason_name']})")
         raise SimulationError(
             f"{what} at t = {done * prep.dt:.4f} s "
             f"(controller {prep.meta['controller']}); check gains and inputs"
