@@ -53,8 +53,9 @@ def test_tiny_dead_volume_is_refused_by_the_work_estimate(tmp_path):
     b = bench_file(tmp_path, load_cylinder__dead_volume_piston_l="1e-12")
     r = run("simulate", "--bench", b, "--trajectory", "constant", "--duration", 10,
             "--no-plot", "--out", tmp_path / "o")
-    refused(r, "run too long to compute", "sub-steps", "dead_volume", "--duration",
-            "HFTC_MAX_SUBSTEPS")
+    # refused by the sub-step cap of the stiffness estimate (issue 10, config.derived), before
+    # the work estimate of limits.check_work is reached; either names the field
+    refused(r, "sub-steps", "dead_volume")
     assert not (tmp_path / "o").exists()
 
 

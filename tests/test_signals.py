@@ -115,10 +115,11 @@ def test_tune_stops_its_workers_on_sigterm_and_keeps_a_valid_checkpoint(tmp_path
 
 
 def test_sigint_stops_a_long_serial_simulation(tmp_path):
-    # ~1e4 sub-steps per sample for 60 s: minutes of compiled loop in one process
-    b = bench_file(tmp_path, load_cylinder__dead_volume_piston_l="1e-11")
+    # 1000 sub-steps per sample for 300 s: minutes of compiled loop in one process (a bench
+    # that needs that many is refused by the stiffness cap, so the count is set by hand)
+    b = bench_file(tmp_path, simulation__plant_substeps="1000")
     out = tmp_path / "run"
-    proc = _start(["simulate", "--bench", b, "--trajectory", "constant", "--duration", 60,
+    proc = _start(["simulate", "--bench", b, "--trajectory", "constant", "--duration", 300,
                    "--no-plot", "--out", out], tmp_path, HFTC_MAX_SUBSTEPS="1e12")
     lock = tmp_path / ".run.hftc-lock"
     _wait_for(lambda: lock.exists() or proc.poll() is not None, "the run to start")
