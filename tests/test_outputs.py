@@ -157,3 +157,22 @@ def test_write_files_replaces_own_entries_and_refuses_a_foreign_one(tmp_path):
     assert (out / "a.txt").read_text() == "3" and (out / "c.txt").read_text() == "user"
     with pytest.raises(ConfigError, match="result of `hftc demo`"):
         write_files(out, "other", {"a.txt": "x"})
+
+
+def test_a_result_written_before_manifests_is_rewritten_but_not_with_a_user_file(tmp_path):
+    # results/campaign of an earlier version (no manifest): only the command's own names
+    out = tmp_path / "camp"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "old.png").write_bytes(b"png")
+    (out / "campaign.json").write_text(json.dumps({"thesis_table_11_2": {}, "cases": []}))
+    (out / "report.md").write_text("old")
+    write_files(out, "campaign", {"campaign.json": "{}", "report.md": "new"})
+    assert (out / "report.md").read_text() == "new" and not (out / "figures").exists()
+    assert json.loads((out / MANIFEST).read_text())["command"] == "campaign"
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "campaign.json").write_text(json.dumps({"thesis_table_11_2": {}, "cases": []}))
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="not empty"):
+        write_files(other, "campaign", {"campaign.json": "{}"})
+    assert (other / "notes.txt").read_text() == "mine"

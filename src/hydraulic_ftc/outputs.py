@@ -51,6 +51,36 @@ def read_manifest(folder: Path) -> dict | None:
     return doc
 
 
+# results written before manifests existed (same names, recognisable JSON): accepted as a
+# previous result of the command when the folder holds nothing else, so that an existing
+# results/campaign of an earlier version can be rewritten; any other file makes it foreign
+LEGACY = {
+    "simulate": ({"timeseries.parquet", "summary.json", "figure.png"}, "summary.json",
+                 ("summary", "run")),
+    "campaign": ({"campaign.json", "report.md", "report.html", "figures"}, "campaign.json",
+                 ("thesis_table_11_2", "cases")),
+    "tune": ({"gains.toml", "estimator.toml", "summary.md", "summary.json", "convergence.png",
+              "checkpoint.pkl"}, "summary.json", ("history",)),
+}
+
+
+def legacy_files(folder: Path, command: str) -> list[str] | None:
+    """Entries of a pre-manifest result of ``command`` in ``folder``, else None."""
+    spec = LEGACY.get(command)
+    if spec is None:
+        return None
+    names, sig, keys = spec
+    try:
+        entries = {e.name for e in os.scandir(folder)}
+        doc = json.loads((Path(folder) / sig).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not entries or not entries <= names or not isinstance(doc, dict) \
+            or not all(k in doc for k in keys):
+        return None
+    return sorted(entries)
+
+
 def _own_name(name: str) -> bool:
     """A manifest entry is one plain name inside the folder (no path tricks)."""
     return bool(name) and name not in (".", "..", MANIFEST) and "/" not in name \
@@ -69,7 +99,7 @@ def check_output_path(path: str | Path, command: str, option: str = "--out") -> 
             entries = [e.name for e in os.scandir(p)]
         except OSError as e:
             raise ConfigError(f"{option}: cannot read folder {p}: {e.strerror}") from None
-        if entries:
+        if entries and legacy_files(p, command) is None:
             doc = read_manifest(p)
             if doc is None or doc.get("command") != command:
                 what = ("a result of `hftc " + str(doc.get("command")) + "`"
@@ -187,6 +217,8 @@ class OutputFolder:
 
     def _previous_files(self) -> list[str]:
         doc = read_manifest(self.path) if self.path.is_dir() else None
+        if doc is None and self.path.is_dir():
+            return legacy_files(self.path, self.command) or []
         if doc is None or doc.get("command") != self.command:
             return []
         return [n for n in doc["files"] if _own_name(n)]
