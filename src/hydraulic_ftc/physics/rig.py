@@ -263,13 +263,13 @@ def clamp_state(s, sched, p):
     Chambers above P_CAV without a void are untouched.
     """
     pc = p[ix.P_CAV]
-    v1, v2, v3, v4 = chamber_volumes(s[ix.X_POS], p)
-    bc = _beta(pc, sched[ix.S_EPS], p)
     for j in range(4):
         ip = ix.P1 + j
         iv = ix.VOID1 + j
         if s[iv] == 0.0 and s[ip] >= pc:
-            continue
+            continue  # the usual case: no work (and no power function) per step
+        v1, v2, v3, v4 = chamber_volumes(s[ix.X_POS], p)
+        bc = _beta(pc, sched[ix.S_EPS], p)
         vj = v1 if j == 0 else v2 if j == 1 else v3 if j == 2 else v4
         e = vj / bc * (s[ip] - pc) - s[iv]
         if e >= 0.0:
