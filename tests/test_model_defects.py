@@ -79,15 +79,20 @@ def test_leak_rate_estimate_is_the_two_chamber_eigenvalue():
     assert lam <= r[key] <= lam * 1.2
 
 
-def test_substep_cap_refuses_and_names_the_field():
-    # the load cylinder's stroke equals the travel: at x = +0.2 m chamber 3 is only its dead
-    # volume, so a 1 cm3 dead volume gives an oil-column eigenvalue near 2e5 1/s (5.22)
-    stiff = bench_with(load_bench(), load_cylinder={"dead_volume_piston_l": 1e-3,
-                                                    "dead_volume_rod_l": 1e-3})
+@pytest.mark.parametrize("override, field", [
+    # the load cylinder's stroke equals the travel: at x = -0.2 m chamber 4 is only its dead
+    # volume; 1 cm3 behind a fully open valve edge: beta kq / (sqrt(dp_tr) V) ~ 9e5 1/s
+    ({"load_cylinder": {"dead_volume_piston_l": 1e-3, "dead_volume_rod_l": 1e-3}},
+     "load_cylinder.dead_volume_"),
+    # the bench file's leak areas have no upper limit: 5000 mm2 internal leak, ~3e5 1/s
+    ({"leakage": {"internal_area_mm2": 5000.0}}, "leakage.internal_area_mm2"),
+])
+def test_substep_cap_refuses_and_names_the_field(override, field):
+    stiff = bench_with(load_bench(), **override)
     with pytest.raises(HftcError) as ei:
         _open_loop(stiff, (0.0, 0.0), 0.01)
     msg = str(ei.value)
-    assert "load_cylinder.dead_volume_" in msg and f"limit {MAX_AUTO_SUBSTEPS}" in msg
+    assert field in msg and f"limit {MAX_AUTO_SUBSTEPS}" in msg
     assert isinstance(ei.value, ConfigError)  # exit code 2 in the CLI
     # an explicit plant_substeps at or above the need is the user's accepted run time
     need = int(msg.split("needs ")[1].split()[0])
@@ -208,27 +213,29 @@ def test_relief_setting_above_the_valve_rating_is_refused():
 # --- e. pump loss ---------------------------------------------------------------------------------
 
 
-def test_pump_loss_runs_and_the_rod_coasts_to_rest():
+@pytest.mark.parametrize("load_mode", ["force_controller", "ideal"])
+def test_pump_loss_runs_and_the_rod_coasts_to_rest(load_mode):
     """Scenario pump_loss: supply 180 bar -> tank pressure at 5 s, IARC on the sine.
 
-    With every valve port at tank pressure there is no power source: the rod stops within
-    the energy stored at the loss, does not follow the reference any more and creeps at
+    With every valve port at tank pressure there is no power source: the rod never moves
+    faster than when the pump stopped, does not follow the reference any more and creeps at
     most at the speed the tank pressure on the rod areas can drive against the viscous
     friction, F_pt / B (Newton (5.1) with (5.3))."""
     from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+    from hydraulic_ftc.config.scenario import load_scenario
 
-    res = hf.simulate(controller="iarc", scenario="pump_loss",
-                      iarc=iarc_options(CampaignOptions()))
+    sc = load_scenario("pump_loss").model_copy(update={"load_mode": load_mode})
+    res = hf.simulate(controller="iarc", scenario=sc, iarc=iarc_options(CampaignOptions()))
     assert res.meta["status"] == "ok"
     assert np.all(np.isfinite(res.data))
     t, x, v = res["t"], res["x"], res["v"]
-    b = res.bench
-    p = plant_params(b)
+    p = plant_params(res.bench)
     assert res["ps"][-1] == pytest.approx(res["pt"][-1])  # the pump is gone
     before = (t > 4.0) & (t < 5.0)
-    after = t > 5.5
-    ke_at_loss = 0.5 * p[ix.MASS] * np.max(v[before] ** 2)
-    assert np.all(0.5 * p[ix.MASS] * v[t > 5.05] ** 2 <= ke_at_loss)  # no motion gain
+    after = t > 7.0  # 2 s after the loss: 5 time constants M / B of the ideal 6.5 t load
+    assert np.max(np.abs(v[before])) > 0.05  # it was moving when the pump stopped
+    ke_at_loss = np.max(v[before & (t > 4.9)] ** 2)
+    assert np.all(v[t > 5.05] ** 2 <= ke_at_loss)  # no motion gain (same mass before/after)
     f_pt = res["pt"][-1] * (p[ix.A1] - p[ix.A2] - p[ix.A3] + p[ix.A4])
     assert np.max(np.abs(v[after])) < abs(f_pt) / p[ix.B_VISC]
     assert np.ptp(x[after]) < 0.1 * np.ptp(res["x_ref"][after])  # it no longer tracks

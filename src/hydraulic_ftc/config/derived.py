@@ -286,7 +286,8 @@ def explicit_rates(bench: Bench, sched: np.ndarray | None = None) -> dict[str, f
                 r_int = beta * g_int * (1.0 / v[0] + 1.0 / v[1])
                 r += r_int
                 if r_int > big:
-                    name, big = "internal leak (leakage.internal_area_mm2 / input a_leak_int)", r_int
+                    name = "internal leak (leakage.internal_area_mm2 / input a_leak_int)"
+                    big = r_int
             if r > r_orif:
                 r_orif, key_orif = r, f"chamber {j + 1} orifices: {name}, {fields[j]}"
     rates[key_orif] = r_orif
