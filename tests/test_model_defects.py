@@ -84,8 +84,9 @@ def test_leak_rate_estimate_is_the_two_chamber_eigenvalue():
     # volume; 1 cm3 behind a fully open valve edge: beta kq / (sqrt(dp_tr) V) ~ 9e5 1/s
     ({"load_cylinder": {"dead_volume_piston_l": 1e-3, "dead_volume_rod_l": 1e-3}},
      "load_cylinder.dead_volume_"),
-    # the bench file's leak areas have no upper limit: 5000 mm2 internal leak, ~3e5 1/s
-    ({"leakage": {"internal_area_mm2": 5000.0}}, "leakage.internal_area_mm2"),
+    # (a 5000 mm2 internal leak was the second case; leak areas are limited to 100 mm2 by
+    # the bench model since issue 8, and the sub-step count handles 100 mm2:
+    # test_big_internal_leak_raises_substeps_and_matches_radau)
 ])
 def test_substep_cap_refuses_and_names_the_field(override, field):
     stiff = bench_with(load_bench(), **override)
