@@ -23,6 +23,16 @@ SRC = Path(hydraulic_ftc.__file__).resolve().parent.parent
 WAIT_S = 120  # generous bound for start-up on a loaded 2-core machine (not a timing test)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _warm_kernel_cache():
+    """Compile (or load) the kernels in this process first: the subprocesses then load
+    them from numba's disk cache instead of compiling while the test waits."""
+    from hydraulic_ftc.tuning.problems import warm_kernel
+
+    hydraulic_ftc.simulate(trajectory="constant", duration=0.1)
+    warm_kernel()
+
+
 def _start(args, cwd, **env):
     e = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(SRC)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]),

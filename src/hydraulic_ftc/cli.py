@@ -49,8 +49,8 @@ def _interrupted(e, note: str = "") -> None:
 
     code = e.exit_code if isinstance(e, Interrupted) else 130
     name = e.name if isinstance(e, Interrupted) else "SIGINT"
-    err_console.print(f"[bold red]interrupted[/] ({name}); nothing was written"
-                      + escape(note))
+    err_console.print(f"[bold red]interrupted[/] ({name}); temporary files removed, no "
+                      "partial results" + escape(note))
     raise typer.Exit(code)
 
 

@@ -97,3 +97,15 @@ def terminate_pool(ex) -> None:
                 p.join(timeout=5)
         except Exception:  # noqa: BLE001
             pass
+    # let the pool's manager thread finish and forget it, so that the interpreter's exit
+    # hook does not write to its closed wake-up pipe (an OSError traceback at exit)
+    t = getattr(ex, "_executor_manager_thread", None)
+    if t is not None:
+        t.join(timeout=10)
+        try:
+            from concurrent.futures import process as _cfp
+
+            if not t.is_alive():
+                _cfp._threads_wakeups.pop(t, None)
+        except Exception:  # noqa: BLE001
+            pass
