@@ -61,6 +61,13 @@ LEGACY = {
                  ("thesis_table_11_2", "cases")),
     "tune": ({"gains.toml", "estimator.toml", "summary.md", "summary.json", "convergence.png",
               "checkpoint.pkl"}, "summary.json", ("history",)),
+    "tune sensitivity": ({"sensitivity.json", "sensitivity.md", "sensitivity.png"},
+                         "sensitivity.json", ("ranges", "eps")),
+    "linear": ({f"{n}.png" for n in (
+        "natural_frequency", "natural_frequency_mass", "bode_valve_force", "linear_vs_nonlinear",
+        "load_plants_bode", "force_open_loop_bode", "force_closed_loop_bode", "force_step",
+        "force_discrete_step")} | {"linear_summary.json", "linear_summary.md"},
+        "linear_summary.json", ("natural_frequencies",)),
 }
 
 
