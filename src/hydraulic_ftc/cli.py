@@ -36,6 +36,22 @@ EstimatorOpt = Annotated[str | None, typer.Option(
 RangesOpt = Annotated[str | None, typer.Option(
     help="parameter-range preset or TOML (default table_9_1)")]
 IARC_DEFAULTS = {"gains": "ga", "estimator": "cutoff_4hz", "ranges": "table_9_1"}
+PlantBenchOpt = Annotated[Path | None, typer.Option(
+    help="bench TOML of the PLANT; the controller keeps its model from --bench (default: "
+         "the plant is the controller's bench)")]
+
+
+def check_plant_bench(plant_bench, scenarios) -> None:
+    """--plant-bench and a scenario's mismatch section both define the plant: refuse."""
+    from hydraulic_ftc.errors import ConfigError
+
+    if plant_bench is None:
+        return
+    for sc in scenarios:
+        if sc.mismatch is not None and not sc.mismatch.is_identity():
+            raise ConfigError(f"--plant-bench conflicts with scenario {sc.name!r}, whose "
+                              "mismatch section derives the plant from the controller's "
+                              "bench; use one or the other")
 
 
 def _fail(msg: str, code: int = 2) -> None:
@@ -78,6 +94,7 @@ def simulate(
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
     ] = None,
     bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
+    plant_bench: PlantBenchOpt = None,
     valves: Annotated[
         Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1] (valve "
                                     "inputs; or u_t_cmd, u_l_cmd: delayed like commands)")
@@ -97,13 +114,14 @@ def simulate(
     try:
         with handle_signals():
             _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
-                      load_mode, bench, valves, supply, noise, seed, out, plot)
+                      load_mode, bench, valves, supply, noise, seed, out, plot, plant_bench)
     except KeyboardInterrupt as e:
         _interrupted(e)
 
 
 def _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
-              load_mode, bench, valves, supply, noise, seed, out, plot) -> None:
+              load_mode, bench, valves, supply, noise, seed, out, plot,
+              plant_bench=None) -> None:
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from hydraulic_ftc import trajectories as tr
@@ -129,12 +147,18 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
         if not iarc_run and load_mode is not None:
             raise ConfigError("--load-mode applies to the IARC controller (a --scenario or "
                               "--controller iarc) only")
+        if plant_bench is not None and controller == "open_loop" and not iarc_run:
+            raise ConfigError("--plant-bench: the open-loop run has no controller model; give "
+                              "the plant as --bench")
         folder = OutputFolder(out, "simulate").acquire()  # checked before the run
     except HftcError as e:
         _fail(str(e))
         return
     try:
         b = load_bench(bench)
+        cb = None
+        if plant_bench is not None:  # the plant; the controller keeps --bench
+            b, cb = load_bench(plant_bench), b
         dt = 1.0 / b.sensors.sample_rate_hz
         traj: str | tr.Trajectory | None = trajectory
         if trajectory is not None and trajectory.lower().endswith(".csv"):
@@ -159,6 +183,7 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
                 err_console.print(f"note: --load-mode {load_mode} overrides scenario "
                                   f"{escape(repr(sc.name))}'s load_mode = {sc.load_mode}")
                 sc = sc.model_copy(update={"load_mode": load_mode})
+            check_plant_bench(plant_bench, [sc])
             iarc = iarc_options(CampaignOptions(
                 gains=gains or IARC_DEFAULTS["gains"],
                 estimator=estimator or IARC_DEFAULTS["estimator"],
@@ -169,7 +194,7 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
         ) as progress:
             task = progress.add_task("preparing (first run compiles the kernel)", total=None)
             prep = prepare(b, traj, duration, controller, noise, seed, inputs,
-                           valve_profile=valves, scenario=sc, iarc=iarc)
+                           valve_profile=valves, scenario=sc, iarc=iarc, controller_bench=cb)
             for w in prep.meta.get("warnings", []):
                 err_console.print(f"[yellow]warning:[/] {escape(w)}")
             progress.update(task, description=f"simulating {prep.traj.duration:.1f} s")
@@ -274,6 +299,7 @@ def campaign(
     ] = "thesis",
     duration: Annotated[float | None, typer.Option(help="override every run's length [s]")] = None,
     noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
+    plant_bench: PlantBenchOpt = None,
 ) -> None:
     """Run nominal and every fault scenario with the IARC; write the table 11.2 report."""
     from hydraulic_ftc.interrupts import handle_signals
@@ -281,13 +307,13 @@ def campaign(
     try:
         with handle_signals():
             _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
-                      workers, force_controller, duration, noise)
+                      workers, force_controller, duration, noise, plant_bench)
     except KeyboardInterrupt as e:
         _interrupted(e, "; the worker processes were stopped")
 
 
 def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories, workers,
-              force_controller, duration, noise) -> None:
+              force_controller, duration, noise, plant_bench=None) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hydraulic_ftc.analysis.campaign import (
@@ -326,13 +352,20 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
                               ranges=ranges or IARC_DEFAULTS["ranges"],
                               load_mode=load_mode, workers=workers, noise=noise,
                               force_controller=force_controller, trajectories=trajs,
-                              optimisation_nominal=opt_nominal, duration_s=duration)
+                              optimisation_nominal=opt_nominal, duration_s=duration,
+                              plant_bench=None if plant_bench is None else str(plant_bench))
         if scenarios:
             names = tuple(s.strip() for s in scenarios.split(","))
             unknown = [n for n in names if n not in list_scenarios()]
             if unknown:
                 raise ConfigError(f"unknown scenarios {unknown}; known: {list_scenarios()}")
             opt.scenarios = names
+        if plant_bench is not None:
+            from hydraulic_ftc.config import load_bench
+            from hydraulic_ftc.config.scenario import load_scenario
+
+            load_bench(plant_bench)  # a bad file fails here, not in every worker
+            check_plant_bench(plant_bench, [load_scenario(n) for n in opt.scenarios])
         # validate presets in this process before starting workers
         from hydraulic_ftc.analysis.campaign import cases, iarc_options
 

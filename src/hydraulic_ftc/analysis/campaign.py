@@ -76,6 +76,7 @@ class CampaignOptions:
     trajectories: tuple[str, ...] = TRAJECTORIES
     optimisation_nominal: bool = True
     duration_s: float | None = None  # None: each scenario's own
+    plant_bench: str | None = None  # bench TOML of the plant; the controller: the AAU bench
 
 
 def cases(opt: CampaignOptions) -> list[tuple[str, str]]:
@@ -273,8 +274,10 @@ def run_case(args) -> dict:
         sc = sc.model_copy(update={"load_mode": opt.load_mode})
     t0 = time.perf_counter()
     try:
+        plant = {} if opt.plant_bench is None else {
+            "bench": opt.plant_bench, "controller_bench": hf.load_bench()}
         res = hf.simulate(trajectory=trajectory, duration=opt.duration_s, controller="iarc",
-                          scenario=sc, iarc=iarc_options(opt), noise=opt.noise)
+                          scenario=sc, iarc=iarc_options(opt), noise=opt.noise, **plant)
     except hf.SimulationError as e:
         return {"scenario": scenario_name, "trajectory": trajectory, "error": str(e)}
     wall = time.perf_counter() - t0

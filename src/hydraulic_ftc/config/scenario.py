@@ -18,7 +18,7 @@ from pydantic import BaseModel, Field, model_validator
 from hydraulic_ftc import faults
 from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.iarc import InitialEstimates
-from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
+from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model, validate_dict
 from hydraulic_ftc.errors import ConfigError
 
 SCENARIO_DIR = DATA_DIR / "scenarios"
@@ -53,6 +53,76 @@ _LIMITS = {  # field: (min, max) of any sampled value
 }
 
 
+# mismatch factor: (bench sections and fields it multiplies)
+MISMATCH_FIELDS = {
+    "test_valve_flow_gain": (("test_valve", "rated_flow_l_min"),),
+    "load_valve_flow_gain": (("load_valve", "rated_flow_l_min"),),
+    "test_dead_volumes": (("test_cylinder", "dead_volume_piston_l"),
+                          ("test_cylinder", "dead_volume_rod_l")),
+    "load_dead_volumes": (("load_cylinder", "dead_volume_piston_l"),
+                          ("load_cylinder", "dead_volume_rod_l")),
+    "bulk_modulus": (("fluid", "bulk_modulus_bar"),),
+    "viscous_friction": (("mechanics", "viscous_friction_ns_m"),),
+    "coulomb_friction": (("mechanics", "coulomb_friction_n"),),
+    "moving_mass": (("mechanics", "moving_mass_kg"),),
+}
+
+
+def _factor(desc: str):
+    return Field(default=1.0, gt=0, le=10, description=desc)
+
+
+class Mismatch(BaseModel):
+    """How the PLANT differs from the bench the controller is built from (issue 10 item 1).
+
+    Every ``*_factor`` multiplies the controller's bench value to give the plant's
+    (``plant = factor * controller``; 0.85 = the plant's valve passes 15 % less flow than
+    the controller believes). ``extra_delay_samples`` adds command delay to the plant's
+    (the controller has no delay model; the simulator's delay line grows).
+    """
+
+    model_config = STRICT
+
+    test_valve_flow_gain_factor: float = _factor("test valve rated flow (flow gain) [-]")
+    load_valve_flow_gain_factor: float = _factor("load valve rated flow (flow gain) [-]")
+    test_dead_volumes_factor: float = _factor("both test-cylinder dead volumes [-]")
+    load_dead_volumes_factor: float = _factor("both load-cylinder dead volumes [-]")
+    bulk_modulus_factor: float = _factor("pure-oil bulk modulus [-]")
+    viscous_friction_factor: float = Field(default=1.0, ge=0, le=10,
+                                           description="viscous friction B [-]")
+    coulomb_friction_factor: float = Field(default=1.0, ge=0, le=10,
+                                           description="Coulomb friction F_c [-]")
+    moving_mass_factor: float = _factor("the bench's own moving mass [-]")
+    extra_delay_samples: int = Field(default=0, ge=0, le=10,
+                                     description="command delay added to the plant [samples]")
+
+    def is_identity(self) -> bool:
+        return self.extra_delay_samples == 0 and all(
+            getattr(self, f"{k}_factor") == 1.0 for k in MISMATCH_FIELDS)
+
+    def factors(self) -> dict[str, float]:
+        return {f"{k}_factor": float(getattr(self, f"{k}_factor")) for k in MISMATCH_FIELDS}
+
+
+def apply_mismatch(bench, mismatch: Mismatch | dict, where: str = "mismatch"):
+    """The plant bench: ``bench`` (the controller's) with the mismatch applied, re-validated.
+
+    A result outside the bench file's limits is a ConfigError naming the mismatch field and
+    the bench field (``mismatch.extra_delay_samples: sensors.control_delay_samples = 12 ...``).
+    """
+    from hydraulic_ftc.config.bench import Bench
+
+    if isinstance(mismatch, dict):
+        mismatch = validate_dict(Mismatch, mismatch, source=where)
+    data = bench.model_dump()
+    for key, targets in MISMATCH_FIELDS.items():
+        f = getattr(mismatch, f"{key}_factor")
+        for section, name in targets:
+            data[section][name] = data[section][name] * f
+    data["sensors"]["control_delay_samples"] += mismatch.extra_delay_samples
+    return validate_dict(Bench, data, source=f"{where} (the plant bench it gives)")
+
+
 class Scenario(BaseModel):
     model_config = STRICT
 
@@ -64,6 +134,8 @@ class Scenario(BaseModel):
     load_mode: Literal["force_controller", "ideal"] = "force_controller"
     initial_estimates: InitialEstimates
     signals: Signals = Signals()
+    # the plant relative to the controller's bench (None: the plant is that bench)
+    mismatch: Mismatch | None = None
     thesis_reference: str = ""
 
     @model_validator(mode="after")

@@ -242,6 +242,7 @@ def prepare(
     iarc: IarcOptions | None = None,
     u_abort: float = np.inf,
     supervisor: SupervisorSettings | None = None,
+    controller_bench: Bench | str | Path | None = None,
 ) -> Prepared:
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
@@ -250,6 +251,7 @@ def prepare(
         trajectory = "optimisation"
     if scenario is not None and not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    bench, cbench, mismatch = _plant_and_controller_benches(bench, controller_bench, scenario)
     if scenario is not None:
         if trajectory is None:
             trajectory = scenario.trajectory  # the scenario's unless one was asked for
@@ -326,7 +328,7 @@ def prepare(
     elif supervisor.delay_samples != sens.delay_samples:
         raise ConfigError(f"supervisor delay_samples {supervisor.delay_samples} differs from "
                           f"the bench's control delay {sens.delay_samples}")
-    params = api.build(controller_settings(bench, controller, iarc=iarc, baseline=gains,
+    params = api.build(controller_settings(cbench, controller, iarc=iarc, baseline=gains,
                                            supervisor=supervisor))
     cp, cs = params.cp, params.cs0
     if ctrl_id == CTRL_IARC:
@@ -342,7 +344,9 @@ def prepare(
     lag_init(lag0, s0, sched[0])
     zv = initial_state_for_constant(sens.velocity_filter_b, sens.velocity_filter_a, traj.x[0])
     meta = {
-        "bench": bench.name,
+        "bench": bench.name,  # the plant's
+        "controller_bench": cbench.name,
+        "controller_bench_is_plant": cbench == bench,
         "trajectory": traj.name,
         "duration_s": float(traj.duration),
         "controller": controller,
@@ -355,6 +359,8 @@ def prepare(
         "scenario": scenario.name if scenario is not None else None,
         "load_mode": scenario.load_mode if scenario is not None else None,
     }
+    if mismatch is not None:
+        meta["mismatch"] = mismatch.model_dump()
     if warnings:
         meta["warnings"] = warnings
     if ctrl_meta:
@@ -391,6 +397,40 @@ def prepare(
         cw=params.scratch_layout.zeros(),
         params=params,
     )
+
+
+def _plant_and_controller_benches(bench: Bench, controller_bench, scenario):
+    """(plant bench, controller bench, applied mismatch or None).
+
+    ``controller_bench`` None: the controller is built from the plant's bench. A scenario's
+    ``mismatch`` section makes the plant = the controller's bench with the factors applied
+    (plant = factor x controller); it cannot be combined with a different
+    ``controller_bench`` (two plants).
+    """
+    from hydraulic_ftc.config.scenario import apply_mismatch
+
+    if controller_bench is None:
+        cbench = bench
+    elif isinstance(controller_bench, Bench):
+        cbench = controller_bench
+    else:
+        cbench = load_bench(controller_bench)
+    mm = scenario.mismatch if scenario is not None else None
+    if mm is not None and not mm.is_identity():
+        if cbench != bench:
+            raise ConfigError(
+                f"scenario {scenario.name!r} has a mismatch section (the plant relative to the "
+                "controller's bench) and a controller bench different from the plant bench "
+                "was given too: use one way to define the plant, not both")
+        bench = apply_mismatch(cbench, mm, where=f"scenario {scenario.name!r}: mismatch")
+    else:
+        mm = None
+    if cbench.sensors.sample_rate_hz != bench.sensors.sample_rate_hz:
+        raise ConfigError(
+            f"controller bench sensors.sample_rate_hz ({cbench.sensors.sample_rate_hz:g}) "
+            f"differs from the plant bench's ({bench.sensors.sample_rate_hz:g}); the "
+            "controller runs at the plant's sample rate")
+    return bench, cbench, mm
 
 
 def _planned_duration(trajectory, duration) -> float | None:
@@ -597,6 +637,7 @@ def simulate(
     record_every: int = 1,
     scenario: Scenario | str | None = None,
     iarc: IarcOptions | None = None,
+    controller_bench: Bench | str | Path | None = None,
 ) -> Result:
     """Simulate the bench in closed (or open) loop and return a :class:`Result`.
 
@@ -636,9 +677,14 @@ def simulate(
         estimates and the fault / emulation time profiles.
     iarc : IarcOptions, optional
         Settings of the IARC controller (``controller="iarc"``).
+    controller_bench : Bench, path or None
+        The bench the controller is built from (its model: the baseline's parameter vector,
+        the IARC's areas, volumes, flow gain and load feed-forward); ``None``: the plant's
+        ``bench``. ``bench`` is always the plant. ``meta["controller_bench"]`` names it.
+        A scenario's ``mismatch`` section instead derives the plant from this bench.
     """
     prep = prepare(
         bench, trajectory, duration, controller, noise, seed, inputs, valve_profile, gains, x0,
-        substeps, scenario, iarc,
+        substeps, scenario, iarc, controller_bench=controller_bench,
     )
     return run_prepared(prep, record_every)
