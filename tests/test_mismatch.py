@@ -19,7 +19,7 @@ from hydraulic_ftc.cli import app
 from hydraulic_ftc.config import load_bench
 from hydraulic_ftc.config.derived import plant_params
 from hydraulic_ftc.config.loader import DEFAULT_BENCH
-from hydraulic_ftc.config.scenario import Mismatch, Scenario, apply_mismatch, load_scenario
+from hydraulic_ftc.config.scenario import Mismatch, apply_mismatch, load_scenario
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.sim.simulate import prepare
@@ -84,7 +84,8 @@ def test_mismatch_factors_and_delay_reach_the_plant():
                  viscous_friction_factor=2.0, coulomb_friction_factor=0.5,
                  load_valve_flow_gain_factor=1.15, extra_delay_samples=1)
     p = apply_mismatch(b, m)
-    assert p.test_cylinder.dead_volume_rod_l == pytest.approx(1.3 * b.test_cylinder.dead_volume_rod_l)
+    tc = b.test_cylinder
+    assert p.test_cylinder.dead_volume_rod_l == pytest.approx(1.3 * tc.dead_volume_rod_l)
     assert p.load_cylinder.dead_volume_rod_l == b.load_cylinder.dead_volume_rod_l
     assert p.fluid.bulk_modulus_bar == pytest.approx(0.7 * b.fluid.bulk_modulus_bar)
     assert p.mechanics.moving_mass_kg == pytest.approx(1.1 * b.mechanics.moving_mass_kg)
