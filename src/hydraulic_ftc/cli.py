@@ -478,6 +478,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_tune import register as register_tune
 
     register_tune(app)
+    from hydraulic_ftc.cli_robustness import register as register_robustness  # noqa: I001
+
+    register_robustness(app)
 
 
 _register_subcommands()
