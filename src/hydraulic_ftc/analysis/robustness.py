@@ -449,12 +449,12 @@ def _run_dask(doc, todo, workers, scheduler, app, done, total, progress) -> None
                                   f"{scheduler!r}: {e}") from None
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=":0", silence_logs=40)
             client = Client(cluster, set_as_default=False)
         try:
             futs = [client.submit(run_one, doc, t, pure=False, key=f"hftc-run-{t['run_id']}")
                     for t in todo]
-            for fut in as_completed(futs):
+            for fut in as_completed(futs, loop=client.loop):
                 row = fut.result()
                 app.write(row)
                 done[row["run_id"]] = row
