@@ -300,6 +300,11 @@ def campaign(
     duration: Annotated[float | None, typer.Option(help="override every run's length [s]")] = None,
     noise: Annotated[bool, typer.Option(help="sensor noise on/off")] = True,
     plant_bench: PlantBenchOpt = None,
+    compare: Annotated[bool, typer.Option(
+        help="instead of table 11.2: the controller comparison (PID + FF, ARC without "
+             "adaptation, IARC thesis presets, IARC default; filtered and raw reference; "
+             "ideal and force-controller load) on the table 11.2 faults; writes compare.md")
+    ] = False,
 ) -> None:
     """Run nominal and every fault scenario with the IARC; write the table 11.2 report."""
     from hydraulic_ftc.interrupts import handle_signals
@@ -307,13 +312,13 @@ def campaign(
     try:
         with handle_signals():
             _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
-                      workers, force_controller, duration, noise, plant_bench)
+                      workers, force_controller, duration, noise, plant_bench, compare)
     except KeyboardInterrupt as e:
         _interrupted(e, "; the worker processes were stopped")
 
 
 def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories, workers,
-              force_controller, duration, noise, plant_bench=None) -> None:
+              force_controller, duration, noise, plant_bench=None, compare=False) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hydraulic_ftc.analysis.campaign import (
@@ -354,6 +359,16 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
                               force_controller=force_controller, trajectories=trajs,
                               optimisation_nominal=opt_nominal, duration_s=duration,
                               plant_bench=None if plant_bench is None else str(plant_bench))
+        if compare:
+            from hydraulic_ftc.analysis.campaign import COMPARE_SCENARIOS
+
+            bad = [n for n, v in (("--load-mode", load_mode), ("--plant-bench", plant_bench))
+                   if v is not None]
+            if bad:
+                raise ConfigError(f"{', '.join(bad)} cannot be combined with --compare (it "
+                                  "runs both load modes on the shipped bench)")
+            opt.scenarios = COMPARE_SCENARIOS
+            opt.optimisation_nominal = False
         if scenarios:
             names = tuple(s.strip() for s in scenarios.split(","))
             unknown = [n for n in names if n not in list_scenarios()]
@@ -385,6 +400,9 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
         folder = OutputFolder(out, "campaign").acquire()  # checked before the runs
     except HftcError as e:
         _fail(str(e))
+        return
+    if compare:
+        _compare(opt, out, folder)
         return
     try:
         t0 = time.perf_counter()
@@ -435,6 +453,35 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
     for r in failed:
         err_console.print(f"[yellow]run failed:[/] {escape(r['scenario'])} / "
                           f"{escape(r['trajectory'])}: {escape(r['error'])}")
+    _wrote(files.values())
+
+
+def _compare(opt, out, folder) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from hydraulic_ftc.analysis.campaign import compare_cases, run_compare, write_compare
+
+    try:
+        t0 = time.perf_counter()
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as progress:
+            task = progress.add_task("comparison (first run compiles)",
+                                     total=len(compare_cases(opt)))
+
+            def tick(done, total, r):
+                progress.update(task, completed=done, description=escape(
+                    f"{r['scenario']} / {r['trajectory']} / {r['controller']}"))
+
+            rows, rec = run_compare(opt, progress=tick)
+        wall = time.perf_counter() - t0
+        files = write_compare(rows, opt, rec, out, wall, folder=folder)
+    except HftcError as e:
+        folder.release()
+        _fail(str(e))
+        return
+    finally:
+        folder.release()
+    console.print(f"{len(rows)} runs in {wall:.0f} s")
     _wrote(files.values())
 
 

@@ -96,6 +96,275 @@ def iarc_options(opt: CampaignOptions):
                        pressure_filter_hz=opt.pressure_filter_hz)
 
 
+# ------------------------------------------------------------------------------------------
+# controller comparison (issue 10 item 4): what adaptation buys
+# ------------------------------------------------------------------------------------------
+
+# (key, label, description); every controller runs on the same plant, faults, trajectories
+# and noise. The load is the ideal one (the emulated mass and friction act on the plant),
+# because the baseline has no load-emulating force controller: only then do all four see
+# the same plant.
+COMPARE_CONTROLLERS = (
+    ("pid_ff", "PID + FF", "baseline: velocity feed-forward + PI position feedback through "
+     "the valve-flow inversion; gains by the rule of pid_gains (linear model, 6 dB gain "
+     "margin)"),
+    ("arc_fixed", "ARC (fixed)", "the IARC law with the estimator held at theta_hat(0) "
+     "(est_on = 0): adaptive-robust without adaptation"),
+    ("iarc_thesis", "IARC thesis", "IARC, table 9.2 gains + table 9.1 ranges, table 8.3 "
+     "estimator"),
+    ("iarc_default", "IARC default", "IARC, the campaign default (gains ga, table 9.1, "
+     "estimator cutoff_4hz)"),
+)
+COMPARE_SCENARIOS = tuple(s for _, s, _ in TABLE_COLUMNS)
+PID_GAIN_MARGIN = 2.0  # 6 dB
+PID_INTEGRAL_DECADE = 10.0  # PI zero a decade below the P crossover
+PID_OPERATING_POINT = (0.025, 0.03)  # (A.7): 25 mm, 30 mm/s
+PID_LOAD_MASS_KG = 6500.0  # the nominal emulated mass, designed for
+
+
+def pid_gains(bench=None) -> tuple:
+    """(BaselineGains, design record) by a stated rule, not tuned on the test cases.
+
+    The test-cylinder model linearised at (A.7) (25 mm, 30 mm/s; analysis.linear, with the
+    nominal 6.5 t load added to the moving mass) gives G(s) = x/u_t. The baseline's valve
+    inversion turns a velocity demand w into u = A1 w / K_qu with K_qu = kq sqrt(ps - p1)
+    (the flow gain at the operating point), so the P loop is L(s) = k_p A1 G(s) / K_qu.
+    Rule: k_p = GM_1 / 2 (6 dB gain margin; GM_1 is the gain margin at k_p = 1, set by the
+    lightly damped oil-column mode), k_i = k_p^2 / 10 (PI zero a decade below the
+    crossover ~ k_p), k_d = 0 (the velocity is the filtered derivative of the position: a D
+    term adds phase lag at the resonance, not damping), integral clamp i_max with
+    k_i i_max = 10 % of the cylinder's no-load speed kq sqrt(ps) / A1.
+    """
+    import control
+
+    from hydraulic_ftc.analysis.linear import linearise
+    from hydraulic_ftc.config import load_bench
+    from hydraulic_ftc.config.loader import bench_with
+    from hydraulic_ftc.control.baseline import BaselineGains
+    from hydraulic_ftc.physics import indices as ix
+
+    b = bench if bench is not None else load_bench()
+    bm = bench_with(b, mechanics={"moving_mass_kg": b.mechanics.moving_mass_kg
+                                  + PID_LOAD_MASS_KG})
+    sys = linearise(bm, *PID_OPERATING_POINT, model="test")
+    op, p = sys.op, sys.op.p
+    g = sys[sys.output_labels.index("x"), 0]
+    k_qu = p[ix.KQ_T] * math.sqrt(op.sched[ix.S_PS] - op.s[ix.P1])
+    gm1, _, w180, _ = control.margin(control.ss2tf(g) * (p[ix.A1] / k_qu))
+    kp = gm1 / PID_GAIN_MARGIN
+    ki = kp * kp / PID_INTEGRAL_DECADE
+    v_max = p[ix.KQ_T] * math.sqrt(op.sched[ix.S_PS]) / p[ix.A1]
+    i_max = 0.1 * v_max / ki
+    loop = control.ss2tf(g) * (p[ix.A1] / k_qu) * control.tf([kp, ki], [1, 0])
+    gm, pm, _, wc = control.margin(loop)
+    rec = {"rule": "kp = GM(kp=1)/2, ki = kp^2/10, kd = 0, ki*i_max = 0.1 v_max",
+           "operating_point_mm_mm_s": [1e3 * PID_OPERATING_POINT[0],
+                                       1e3 * PID_OPERATING_POINT[1]],
+           "design_mass_kg": bm.mechanics.moving_mass_kg,
+           "gain_margin_at_kp1": float(gm1), "phase_crossover_rad_s": float(w180),
+           "kp_1_s": kp, "ki_1_s2": ki, "i_max_m_s": i_max,
+           "pi_gain_margin_db": float(20 * math.log10(gm)), "pi_phase_margin_deg": float(pm),
+           "pi_crossover_rad_s": float(wc)}
+    return BaselineGains(kp=kp, ki=ki, i_max=i_max, kd=0.0), rec
+
+
+def compare_iarc_options(key: str, opt: CampaignOptions, raw_reference: bool = False):
+    """IarcOptions of a comparison controller (None for the baseline)."""
+    import dataclasses
+
+    from hydraulic_ftc.config.presets import iarc_settings
+    from hydraulic_ftc.control.settings import iarc_options as _from_names
+
+    if key == "pid_ff":
+        return None
+    if key == "iarc_thesis":
+        o = _from_names(gains="table_9_2", ranges="table_9_1", estimator=None,
+                        force_controller=opt.force_controller,
+                        input_filter_hz=opt.input_filter_hz)
+        gains, ranges = "table_9_2", "table_9_1"
+    else:
+        o = iarc_options(opt)
+        gains, ranges = opt.gains, opt.ranges
+    if raw_reference:
+        st = iarc_settings(gains=gains, ranges=ranges, input_filter_hz=opt.input_filter_hz,
+                           pressure_filter_hz=opt.pressure_filter_hz, filter_reference=False)
+        o = dataclasses.replace(o, settings=st)
+    if key == "arc_fixed":
+        o = dataclasses.replace(o, estimate=False)
+    return o
+
+
+COMPARE_LOAD_MODES = ("ideal", "force_controller")
+
+
+def compare_cases(opt: CampaignOptions) -> list[tuple[str, str, str, bool, str]]:
+    """(scenario, trajectory, controller, raw reference, load mode) of the comparison.
+
+    Ideal load: all four controllers. Force-controller load (the campaign's mode): the three
+    IARC variants only (the baseline cannot emulate the load).
+    """
+    out = []
+    for mode in COMPARE_LOAD_MODES:
+        for sc in opt.scenarios:
+            for t in opt.trajectories:
+                for key, _, _ in COMPARE_CONTROLLERS:
+                    if key == "pid_ff" and mode != "ideal":
+                        continue
+                    for raw in ((False,) if key == "pid_ff" else (False, True)):
+                        out.append((sc, t, key, raw, mode))
+    return out
+
+
+def run_compare_case(args) -> dict:
+    """Worker: one comparison case; metrics only."""
+    scenario_name, trajectory, key, raw, mode, opt, pid = args
+    import hydraulic_ftc as hf
+    from hydraulic_ftc.analysis.metrics import rms
+    from hydraulic_ftc.config.scenario import load_scenario
+
+    sc = load_scenario(scenario_name).model_copy(update={"load_mode": mode})
+    base = {"scenario": scenario_name, "trajectory": trajectory, "controller": key,
+            "raw_reference": raw, "load_mode": mode}
+    t0 = time.perf_counter()
+    try:
+        if key == "pid_ff":
+            # the baseline has no scenario input: the same plant inputs, emulation on the plant
+            from hydraulic_ftc.sim.simulate import prepare, run_prepared
+
+            prep = prepare(None, trajectory, opt.duration_s, "baseline", opt.noise, 0,
+                           scenario=sc, gains=pid)
+            res = run_prepared(prep)
+        else:
+            res = hf.simulate(trajectory=trajectory, duration=opt.duration_s, controller="iarc",
+                              scenario=sc, iarc=compare_iarc_options(key, opt, raw),
+                              noise=opt.noise)
+    except hf.SimulationError as e:
+        return {**base, "error": str(e)}
+    e = res["x_ref"] - res["x"]
+    return {**base, "rms_position_error_mm": 1e3 * rms(e),
+            "max_position_error_mm": 1e3 * float(np.max(np.abs(e))),
+            "max_abs_valve_command_test": float(np.max(np.abs(res["u_t"]))),
+            "saturated_share": float(np.mean(np.abs(res["u_t"]) >= 0.99)),
+            "wall_s": time.perf_counter() - t0}
+
+
+def run_compare(opt: CampaignOptions, progress=None) -> tuple[list[dict], dict]:
+    """Every comparison case in parallel; returns (rows, PID design record)."""
+    pid, rec = pid_gains()
+    todo = [(*c, opt, pid) for c in compare_cases(opt)]
+    rows = _map_cases(run_compare_case, todo, opt.workers, progress)
+    order = {c[:5]: i for i, c in enumerate(todo)}
+    rows.sort(key=lambda r: order[(r["scenario"], r["trajectory"], r["controller"],
+                                   r["raw_reference"], r["load_mode"])])
+    return rows, rec
+
+
+def _map_cases(fn, todo, workers, progress) -> list[dict]:
+    workers = min(workers or os.cpu_count() or 1, max(len(todo), 1))
+    results = []
+    if workers == 1:
+        for c in todo:
+            results.append(fn(c))
+            if progress:
+                progress(len(results), len(todo), results[-1])
+        return results
+    from hydraulic_ftc.interrupts import terminate_pool, worker_signals
+
+    ex = ProcessPoolExecutor(max_workers=workers, initializer=worker_signals)
+    try:
+        futs = [ex.submit(fn, c) for c in todo]
+        for f in as_completed(futs):
+            results.append(f.result())
+            if progress:
+                progress(len(results), len(todo), results[-1])
+    except BaseException:
+        terminate_pool(ex)
+        raise
+    ex.shutdown(wait=True)
+    return results
+
+
+def compare_markdown(rows: list[dict], opt: CampaignOptions, pid_rec: dict,
+                     wall_s: float) -> str:
+    by = {(r["scenario"], r["trajectory"], r["controller"], r["raw_reference"],
+           r["load_mode"]): r for r in rows}
+    L = ["# Controller comparison: what adaptation buys (issue 10 item 4)", ""]
+    L.append(f"{len(rows)} runs in {wall_s:.0f} s wall, measured in these runs. Every "
+             "controller sees the same faults, trajectories and sensor noise (the scenario's "
+             "seed). First table: the **ideal load** (the emulated 6.5 t mass and friction act "
+             "on the plant as a real inertia); the baseline has no load-emulating force "
+             "controller, so only there do all four face the same plant. Second table: the "
+             "campaign's **force-controller** load emulation (IARC variants only). Error = "
+             "reference minus the true rod position over the whole run (the campaign's "
+             "`true`).")
+    L.append("")
+    L.append("- `filtered ref` = the project's way: the reference passes the IARC's 15 Hz "
+             "input filter too (its delay is then no tracking error of the filtered loop); "
+             "`raw ref` = the thesis's way: the raw reference into the law. The baseline "
+             "always uses the raw reference (it has no input filter).")
+    for key, label, desc in COMPARE_CONTROLLERS:
+        L.append(f"- **{label}** (`{key}`): {desc}")
+    L.append(f"- PID rule: {pid_rec['rule']}; at {pid_rec['operating_point_mm_mm_s']} "
+             f"(mm, mm/s), mass {pid_rec['design_mass_kg']:.0f} kg: GM(kp = 1) = "
+             f"{pid_rec['gain_margin_at_kp1']:.2f} (phase crossover "
+             f"{pid_rec['phase_crossover_rad_s']:.1f} rad/s) -> kp = {pid_rec['kp_1_s']:.3g} "
+             f"1/s, ki = {pid_rec['ki_1_s2']:.3g} 1/s2; PI loop: GM "
+             f"{pid_rec['pi_gain_margin_db']:.1f} dB, PM {pid_rec['pi_phase_margin_deg']:.0f} "
+             f"deg at {pid_rec['pi_crossover_rad_s']:.2f} rad/s")
+    L.append("")
+    for mode in COMPARE_LOAD_MODES:
+        cols = [("pid_ff", False, "PID + FF")] if mode == "ideal" else []
+        for key, label, _ in COMPARE_CONTROLLERS[1:]:
+            cols += [(key, False, f"{label} filtered ref"), (key, True, f"{label} raw ref")]
+        for traj in opt.trajectories:
+            L.append(f"## {mode} load, {traj}: RMS / max position error [mm]")
+            L.append("")
+            L.append("| fault | " + " | ".join(c[2] for c in cols) + " |")
+            L.append("|---" * (1 + len(cols)) + "|")
+            for sc in opt.scenarios:
+                cells = []
+                for key, raw, _ in cols:
+                    r = by.get((sc, traj, key, raw, mode))
+                    if r is None:
+                        cells.append("—")
+                    elif "error" in r:
+                        cells.append("failed")
+                    else:
+                        cells.append(f"{r['rms_position_error_mm']:.2f} / "
+                                     f"{r['max_position_error_mm']:.2f}")
+                L.append(f"| {sc} | " + " | ".join(cells) + " |")
+            L.append("")
+    fails = [r for r in rows if "error" in r]
+    if fails:
+        L.append("## Failed runs")
+        L.append("")
+        for r in fails:
+            L.append(f"- {r['scenario']} / {r['trajectory']} / {r['controller']}"
+                     f"{' raw' if r['raw_reference'] else ''} ({r['load_mode']}): "
+                     f"{r['error']}")
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+def write_compare(rows, opt, pid_rec, out, wall_s, folder=None) -> dict[str, Path]:
+    import markdown
+
+    from hydraulic_ftc.outputs import write_files
+
+    md = compare_markdown(rows, opt, pid_rec, wall_s)
+    html = ("<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc comparison"
+            "</title><style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
+            "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
+            "text-align:right}</style></head><body>"
+            + markdown.markdown(md, extensions=["tables"]) + "</body></html>")
+    doc = {"options": {k: (list(v) if isinstance(v, tuple) else v)
+                       for k, v in opt.__dict__.items()},
+           "pid_design": pid_rec, "wall_s": wall_s, "cases": rows}
+    return write_files(out, "campaign", {
+        "compare.md": md, "compare.html": html,
+        "compare.json": json.dumps(doc, indent=2, allow_nan=False)}, folder=folder)
+
+
 def _preset(name: str) -> str:
     """Estimator preset name -> path (kept for callers; see config.presets)."""
     from hydraulic_ftc.config.presets import estimator_preset_path

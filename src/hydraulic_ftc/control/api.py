@@ -200,9 +200,10 @@ def build(settings: ControllerSettings) -> Params:
     elif kind == "baseline":
         g = settings.baseline or BaselineGains()
         cp = baseline_params(p, g)
-        cs0 = np.zeros(0)
+        cs0 = bl.STATE.zeros()  # the PID's integral (issue 10)
         layouts = (bl.PARAMS, bl.STATE, bl.SCRATCH)
-        meta = {"kp_1_s": g.kp, "kf_m3_s_N": g.kf, "f_ref_N": g.f_ref}
+        meta = {"kp_1_s": g.kp, "kf_m3_s_N": g.kf, "f_ref_N": g.f_ref, "ki_1_s2": g.ki,
+                "i_max_m_s": g.i_max, "kd": g.kd}
     else:
         cp = np.zeros(0)
         cs0 = np.zeros(0)

@@ -8,9 +8,12 @@ reference ``r`` (indices ``R_*``), sample period ``dt`` and output ``u = [u_test
 
 Baseline (ch. 7 is the real controller; this is the reference point to beat):
 
-* test valve: velocity feed-forward plus proportional position feedback, as a flow demand
-  Q1 = A1 (v_ref + k_p (x_ref - x)) turned into a spool command by inverting the valve
-  flow equation with the measured pressures;
+* test valve: velocity feed-forward plus PID position feedback, as a flow demand
+  Q1 = A1 (v_ref + k_p e + k_i int(e) + k_d (v_ref - v)), e = x_ref - x, turned into a spool
+  command by inverting the valve flow equation with the measured pressures (k_i = k_d = 0:
+  the original P + feed-forward law, bit for bit). The integral is clamped to +-i_max
+  (anti-windup); :func:`hydraulic_ftc.design.baseline.pid_gains` designs the gains from the
+  linear model;
 * load valve: velocity feed-forward Q3 = -A3 v_ref so the load cylinder follows without
   locking, plus a weak force feedback towards the force reference (default 0).
 """
@@ -38,11 +41,17 @@ PARAMS = Layout("baseline_params", [
     Field("a4", 1, "m2", "load cylinder rod-side area"),
     Field("dp_min", 1, "Pa", "pressure-drop floor of the inversion"),
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
+    Field("ki", 1, "1/s2", "integral gain on the position error"),
+    Field("i_max", 1, "m s", "clamp of the integrated position error (anti-windup)"),
+    Field("kd", 1, "-", "gain on the velocity error v_ref - v"),
 ])
-STATE = Layout("baseline_state", [])
+STATE = Layout("baseline_state", [
+    Field("e_int", 1, "m s", "integrated position error"),
+])
 SCRATCH = Layout("baseline_scratch", [])
-BP_KP, BP_KF, BP_F_REF, BP_KQ_T, BP_KQ_L, BP_A1, BP_A3, BP_A4, BP_DP_MIN, BP_DP_TR = (
-    PARAMS.offset(n) for n in PARAMS.names())
+(BP_KP, BP_KF, BP_F_REF, BP_KQ_T, BP_KQ_L, BP_A1, BP_A3, BP_A4, BP_DP_MIN, BP_DP_TR, BP_KI,
+ BP_I_MAX, BP_KD) = (PARAMS.offset(n) for n in PARAMS.names())
+BS_E_INT = STATE.offset("e_int")
 N_BP = PARAMS.size
 
 
@@ -54,9 +63,12 @@ class BaselineGains:
     kf: float = 1e-7  # [m3/s/N]: ~20 ms force loop on the load chamber
     f_ref: float = 0.0  # [N]
     dp_min: float = 5e5  # [Pa]
+    ki: float = 0.0  # [1/s2]
+    i_max: float = 0.0  # [m s]: clamp of int(e); 0 with ki = 0
+    kd: float = 0.0  # [-]
 
     def __post_init__(self):
-        for name in ("kp", "kf", "dp_min"):
+        for name in ("kp", "kf", "dp_min", "ki", "i_max", "kd"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"baseline gain {name} must be finite and >= 0")
 
@@ -73,6 +85,9 @@ def baseline_params(p: np.ndarray, gains: BaselineGains = BaselineGains()) -> np
     cp[BP_A4] = p[ix.A4]
     cp[BP_DP_MIN] = gains.dp_min
     cp[BP_DP_TR] = p[ix.DP_TR]
+    cp[BP_KI] = gains.ki
+    cp[BP_I_MAX] = gains.i_max
+    cp[BP_KD] = gains.kd
     return cp
 
 
@@ -80,7 +95,16 @@ def baseline_params(p: np.ndarray, gains: BaselineGains = BaselineGains()) -> np
 def baseline_step(cp, cs, y, r, dt, u):
     ps = y[ix.Y_PS]
     pt = y[ix.Y_PT]
-    q1 = cp[BP_A1] * (r[ix.R_VEL] + cp[BP_KP] * (r[ix.R_POS] - y[ix.Y_POS]))
+    e = r[ix.R_POS] - y[ix.Y_POS]
+    if cp[BP_KI] != 0.0:
+        i_new = cs[BS_E_INT] + e * dt
+        cs[BS_E_INT] = min(max(i_new, -cp[BP_I_MAX]), cp[BP_I_MAX])
+        q1 = cp[BP_A1] * (r[ix.R_VEL] + cp[BP_KP] * e + cp[BP_KI] * cs[BS_E_INT]
+                          + cp[BP_KD] * (r[ix.R_VEL] - y[ix.Y_VEL]))
+    elif cp[BP_KD] != 0.0:
+        q1 = cp[BP_A1] * (r[ix.R_VEL] + cp[BP_KP] * e + cp[BP_KD] * (r[ix.R_VEL] - y[ix.Y_VEL]))
+    else:  # the original P + feed-forward expression (bit for bit)
+        q1 = cp[BP_A1] * (r[ix.R_VEL] + cp[BP_KP] * (r[ix.R_POS] - y[ix.Y_POS]))
     u[0] = command_for_flow(q1, y[ix.Y_P1], ps, pt, cp[BP_KQ_T], cp[BP_DP_TR], cp[BP_DP_MIN])
     f_load = y[ix.Y_P3] * cp[BP_A3] - y[ix.Y_P4] * cp[BP_A4]
     q3 = -cp[BP_A3] * r[ix.R_VEL] - cp[BP_KF] * (f_load - cp[BP_F_REF])
