@@ -52,6 +52,10 @@ def simulate(
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
     ] = None,
     bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
+    controller_bench: Annotated[
+        Path | None, typer.Option(help="bench TOML the controller is built from "
+                                       "(default: --bench); e.g. an identified bench")
+    ] = None,
     valves: Annotated[
         Path | None, typer.Option(help="open loop: CSV with t [s], u_t, u_l in [-1, 1]")
     ] = None,
@@ -101,7 +105,8 @@ def simulate(
         ) as progress:
             task = progress.add_task("preparing (first run compiles the kernel)", total=None)
             prep = prepare(b, traj, duration, controller, noise, seed, inputs,
-                           valve_profile=valves, scenario=sc, iarc=iarc)
+                           valve_profile=valves, scenario=sc, iarc=iarc,
+                           controller_bench=controller_bench)
             progress.update(task, description=f"simulating {prep.traj.duration:.1f} s")
             t0 = time.perf_counter()
             res = run_prepared(prep)
@@ -292,6 +297,7 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_tune import register as register_tune
 
     register_tune(app)
+    from hydraulic_ftc.cli_identify import register as register_identify; register_identify(app)  # noqa: E702, I001
 
 
 _register_subcommands()

@@ -189,6 +189,7 @@ def prepare(
     scenario: Scenario | str | None = None,
     iarc: IarcOptions | None = None,
     u_abort: float = np.inf,
+    controller_bench: Bench | str | Path | None = None,
 ) -> Prepared:
     """Validate inputs and build the arrays of one run (see :func:`simulate`)."""
     if not isinstance(bench, Bench):
@@ -249,15 +250,19 @@ def prepare(
     ctrl_id = CONTROLLER_IDS[controller]
     cs = np.zeros(1)
     ctrl_meta: dict[str, Any] = {}
+    # the controller's model of the bench (principle 10): the plant's unless given
+    cbench = bench if controller_bench is None else (
+        controller_bench if isinstance(controller_bench, Bench) else load_bench(controller_bench))
+    pc = p if controller_bench is None else plant_params(cbench)
     if ctrl_id == CTRL_BASELINE:
-        cp = baseline_params(p, gains or BaselineGains())
+        cp = baseline_params(pc, gains or BaselineGains())
     elif ctrl_id == CTRL_IARC:
         iarc = iarc or IarcOptions()
         if iarc.initial is None:
             if scenario is None:
                 raise ConfigError("controller 'iarc' needs a scenario or initial estimates")
             iarc = IarcOptions(**{**iarc.__dict__, "initial": scenario.initial_estimates})
-        cp, cs = iarc_arrays(bench, p, dt, iarc)
+        cp, cs = iarc_arrays(cbench, pc, dt, iarc)
         ctrl_meta = describe(iarc, cp)
     else:
         cp = np.zeros(1)
@@ -285,6 +290,8 @@ def prepare(
     }
     if ctrl_meta:
         meta["iarc"] = ctrl_meta
+    if controller_bench is not None:
+        meta["controller_bench"] = cbench.name
     if gains is not None or ctrl_id == CTRL_BASELINE:
         g = gains or BaselineGains()
         meta["gains"] = {"kp_1_s": g.kp, "kf_m3_s_N": g.kf, "f_ref_N": g.f_ref}
@@ -384,6 +391,7 @@ def simulate(
     record_every: int = 1,
     scenario: Scenario | str | None = None,
     iarc: IarcOptions | None = None,
+    controller_bench: Bench | str | Path | None = None,
 ) -> Result:
     """Simulate the bench in closed (or open) loop and return a :class:`Result`.
 
@@ -419,9 +427,12 @@ def simulate(
         estimates and the fault / emulation time profiles.
     iarc : IarcOptions, optional
         Settings of the IARC controller (``controller="iarc"``).
+    controller_bench : Bench or path, optional
+        The bench the controller is built from (its model: flow gains, areas, volumes);
+        default the plant's ``bench``.
     """
     prep = prepare(
         bench, trajectory, duration, controller, noise, seed, inputs, valve_profile, gains, x0,
-        substeps, scenario, iarc,
+        substeps, scenario, iarc, controller_bench=controller_bench,
     )
     return run_prepared(prep, record_every)

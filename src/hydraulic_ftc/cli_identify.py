@@ -1,0 +1,200 @@
+"""``hftc verify``, ``hftc identify``, ``hftc experiment``: recordings -> calibrated bench.
+
+Thin: parse, load, call :mod:`hydraulic_ftc.identify`, print, exit code (2 on an
+:class:`~hydraulic_ftc.errors.HftcError`). Registered from ``cli.py`` with ``register(app)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from hydraulic_ftc.errors import HftcError
+
+console = Console()
+err = Console(stderr=True)
+
+
+def _fail(e: Exception) -> None:
+    err.print(f"[bold red]error:[/] {escape(str(e))}")
+    raise typer.Exit(2)
+
+
+def _floats(text: str, what: str) -> list[float]:
+    from hydraulic_ftc.errors import ConfigError
+
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{what}: give comma-separated numbers, got {text!r}") from None
+
+
+BenchOpt = Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")]
+MapOpt = Annotated[
+    Path | None, typer.Option(help="channel map TOML for a foreign TDMS / CSV recording")
+]
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``verify``, ``identify`` and ``experiment`` to ``app``."""
+
+    @app.command("verify")
+    def verify_cmd(
+        recording: Annotated[Path, typer.Argument(help="recording: .parquet, .tdms or .csv")],
+        bench: BenchOpt = None,
+        channel_map: MapOpt = None,
+        window: Annotated[
+            float | None,
+            typer.Option(help="restart the replay from the measured state every WINDOW s "
+                              "(default: one replay of the whole recording)"),
+        ] = None,
+        out: Annotated[Path, typer.Option(help="output folder")] = Path("results/verify"),
+    ) -> None:
+        """Replay the recorded valve commands and supply/tank pressures through the model
+        (thesis 11.1); NRMSE per signal, figures 11.1-11.3, the mechanical-equation mode."""
+        from hydraulic_ftc.config import load_bench
+        from hydraulic_ftc.identify.recording import read_recording
+        from hydraulic_ftc.identify.workflow import verify, write_verification
+
+        try:
+            b = load_bench(bench)
+            rec = read_recording(recording, channel_map)
+            with console.status("replaying (first run compiles the kernel) ..."):
+                v = verify(b, rec, window)
+                files = write_verification(v, out)
+        except HftcError as e:
+            _fail(e)
+            return
+        t = Table(title=f"verification: {escape(str(recording))}")
+        t.add_column("signal")
+        t.add_column("NRMSE model [%]", justify="right")
+        t.add_column("NRMSE mech. eq. [%]", justify="right")
+        for k, r in v.metrics["model"].items():
+            mech = v.metrics["mechanical_equation"].get(k)
+            t.add_row(k, f"{100 * r['nrmse']:.2f}",
+                      "–" if mech is None else f"{100 * mech['nrmse']:.2f}")
+        console.print(t)
+        for _, p in sorted(files.items()):
+            console.print(f"  wrote {escape(str(p))}")
+
+    @app.command("identify")
+    def identify_cmd(
+        recordings: Annotated[list[Path], typer.Argument(help="one or more recordings")],
+        out: Annotated[Path, typer.Option(help="identified bench TOML to write")] = Path(
+            "results/identified_bench.toml"),
+        bench: BenchOpt = None,
+        channel_map: MapOpt = None,
+        fit: Annotated[
+            str | None,
+            typer.Option(help="comma-separated parameters of the simulation-error fit "
+                              "(default: flow gains, dead volumes, internal leak; "
+                              "'none' = friction regression only)"),
+        ] = None,
+        window: Annotated[float, typer.Option(help="replay window [s]")] = 1.0,
+        max_evaluations: Annotated[int, typer.Option(help="least-squares budget")] = 200,
+    ) -> None:
+        """Estimate bench parameters from recordings (app. C friction regression + a
+        simulation-error least-squares fit); write a bench file and its report."""
+        from hydraulic_ftc.config import load_bench
+        from hydraulic_ftc.identify.fit import PARAMETERS
+        from hydraulic_ftc.identify.recording import read_recording
+        from hydraulic_ftc.identify.workflow import (
+            DEFAULT_FIT,
+            identify,
+            write_identification,
+        )
+
+        try:
+            b = load_bench(bench)
+            names = list(DEFAULT_FIT)
+            if fit is not None:
+                names = [] if fit.strip() == "none" else [
+                    n.strip() for n in fit.split(",") if n.strip()]
+                bad = [n for n in names if n not in PARAMETERS]
+                if bad:
+                    from hydraulic_ftc.errors import ConfigError
+
+                    raise ConfigError(f"--fit: unknown parameter(s) {', '.join(bad)}; "
+                                      f"known: {', '.join(PARAMETERS)}")
+            recs = [read_recording(r, channel_map) for r in recordings]
+            with console.status("identifying (first run compiles the kernel) ..."):
+                idn = identify(recs, b, names, window_s=window, max_nfev=max_evaluations)
+                files = write_identification(idn, out, [str(r) for r in recordings])
+        except HftcError as e:
+            _fail(e)
+            return
+        t = Table(title="identified parameters")
+        for c in ("parameter", "estimate", "95 % CI", "determined"):
+            t.add_column(c, justify="right" if c != "parameter" else "left")
+        fr = idn.friction
+        for d in (fr.positive, fr.negative) if fr else ():
+            if d.coulomb_n is not None:
+                t.add_row(f"F_c {d.direction} [N]", f"{d.coulomb_n:.0f}",
+                          f"+-{d.coulomb_ci95_n or 0:.0f}", "yes")
+                t.add_row(f"B {d.direction} [Ns/m]", f"{d.viscous_ns_m:.0f}",
+                          f"+-{d.viscous_ci95_ns_m or 0:.0f}", "yes")
+            else:
+                t.add_row(f"friction {d.direction}", "–", "–", "no")
+        if idn.fit is not None:
+            for r in idn.fit.table():
+                t.add_row(f"{r['name']} [{r['unit']}]", f"{r['estimate']:.4g}",
+                          f"+-{r['ci95']:.2g}", "yes" if r["determined"] else "NO")
+        console.print(t)
+        for n in idn.notes:
+            console.print(f"  - {escape(n)}")
+        for _, p in sorted(files.items()):
+            console.print(f"  wrote {escape(str(p))}")
+
+    @app.command("experiment")
+    def experiment_cmd(
+        kind: Annotated[str, typer.Argument(help="friction | leakage | step")],
+        out: Annotated[Path, typer.Option(help="CSV file to write")] = Path(
+            "results/experiment.csv"),
+        bench: BenchOpt = None,
+        speeds: Annotated[str, typer.Option(help="friction: run speeds [mm/s]")] = (
+            "50,80,110,140,180"),
+        positions: Annotated[str, typer.Option(help="leakage: hold positions [mm]")] = (
+            "-100,-50,0,50,100"),
+        hold: Annotated[float, typer.Option(help="leakage: hold time [s]")] = 2.0,
+        amplitudes: Annotated[str, typer.Option(help="step: valve openings [-]")] = (
+            "0.05,0.1,0.2,0.3"),
+    ) -> None:
+        """Write an excitation experiment (app. C) as CSV: friction and leakage as position
+        references (t, x, v, a, j; closed loop), step as valve commands (t, u_t, u_l)."""
+        from hydraulic_ftc.config import load_bench
+        from hydraulic_ftc.errors import ConfigError
+        from hydraulic_ftc.identify import experiment as ex
+
+        try:
+            b = load_bench(bench)
+            if kind not in ex.EXPERIMENTS:
+                raise ConfigError(f"unknown experiment {kind!r}; known: "
+                                  f"{', '.join(ex.EXPERIMENTS)}")
+            if out.suffix.lower() != ".csv":
+                raise ConfigError(f"--out {out}: must end in .csv")
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if kind == "friction":
+                traj = ex.friction_experiment(b, _floats(speeds, "--speeds"))
+                ex.write_reference_csv(traj, out)
+                how = f"hftc simulate --trajectory {out}"
+                dur = traj.duration
+            elif kind == "leakage":
+                traj = ex.leakage_experiment(b, _floats(positions, "--positions"), hold)
+                ex.write_reference_csv(traj, out)
+                how = f"hftc simulate --trajectory {out}"
+                dur = traj.duration
+            else:
+                tt, u = ex.step_experiment(b, _floats(amplitudes, "--amplitudes"))
+                ex.write_valve_csv(tt, u, out)
+                dur = float(tt[-1])
+                how = (f"hftc simulate --controller open_loop --valves {out} "
+                       f"--trajectory constant --duration {dur:g}")
+        except HftcError as e:
+            _fail(e)
+            return
+        console.print(f"wrote {escape(str(out))} ({dur:.1f} s); run it with:\n  {escape(how)}")

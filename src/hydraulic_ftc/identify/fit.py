@@ -1,0 +1,312 @@
+"""Simulation-error fit of bench parameters (scipy.optimize.least_squares).
+
+The residuals are the differences between the recording's measured signals and the
+model's replay of the same recorded valve commands and supply/tank pressures
+(:mod:`hydraulic_ftc.identify.replay`), each divided by its sensor's noise sigma, over
+windows that each start from the measured state. At the optimum, the covariance of the
+estimates is ``s^2 (J^T J)^-1`` (J the Jacobian of the scaled residuals, ``s^2`` their
+mean square), from which come 95 % confidence intervals and the correlation matrix.
+A parameter is *determined* when its 95 % half-width is below its tolerance (relative,
+or absolute for quantities whose nominal is zero); otherwise it is reported as not
+determined and not written to the bench file. Only parameter names listed in
+:data:`PARAMETERS` exist; each maps to fields of :class:`hydraulic_ftc.config.Bench`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from hydraulic_ftc.config import Bench
+from hydraulic_ftc.config.loader import validate_dict
+from hydraulic_ftc.errors import ConfigError, SimulationError
+from hydraulic_ftc.identify import replay as rp
+from hydraulic_ftc.identify.recording import Recording
+
+
+def _scale_fields(section: str, prefix: str) -> Callable[[dict, float], None]:
+    """Multiply every field of ``section`` whose name starts with ``prefix`` (robust to
+    per-chamber fields added later)."""
+
+    def apply(d: dict, f: float) -> None:
+        for k in d[section]:
+            if k.startswith(prefix):
+                d[section][k] = d[section][k] * f
+
+    return apply
+
+
+def _set(section: str, key: str) -> Callable[[dict, float], None]:
+    def apply(d: dict, v: float) -> None:
+        d[section][key] = v
+
+    return apply
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One identifiable quantity.
+
+    ``kind = "factor"``: the value multiplies the base bench's field(s) (nominal 1);
+    ``"value"``: the value replaces the field (its unit is ``unit``).
+    ``tol`` is the 95 % half-width below which it counts as determined: relative to the
+    estimate for factors and positive values, absolute (``unit``) if ``absolute``.
+    """
+
+    name: str
+    kind: str
+    unit: str
+    lo: float
+    hi: float
+    description: str
+    apply: Callable[[dict, float], None]
+    get: Callable[[Bench], float] = field(default=lambda b: 1.0)
+    tol: float = 0.1
+    absolute: bool = False
+    typical: float = 1.0  # scale for the optimiser
+
+
+PARAMETERS: dict[str, Parameter] = {p.name: p for p in [
+    Parameter("flow_gain_test", "factor", "-", 0.3, 2.0,
+              "test valve flow gain k_q (5.18), positive spool direction, x rated flow",
+              _scale_fields("test_valve", "rated_flow_l_min")),
+    Parameter("flow_gain_test_neg", "factor", "-", 0.5, 2.0,
+              "test valve flow gain, negative spool direction, relative to the positive",
+              lambda d, v: None),  # applied in the replay as a command scale
+    Parameter("flow_gain_load", "factor", "-", 0.3, 2.0,
+              "load valve flow gain k_q (5.18), x rated flow",
+              _scale_fields("load_valve", "rated_flow_l_min")),
+    Parameter("spool_bandwidth_test", "value", "rad/s", 50.0, 3000.0,
+              "test valve spool natural frequency (5.21)",
+              _set("test_valve", "natural_frequency_rad_s"),
+              lambda b: b.test_valve.natural_frequency_rad_s, tol=0.2, typical=377.0),
+    Parameter("spool_bandwidth_load", "value", "rad/s", 50.0, 3000.0,
+              "load valve spool natural frequency (5.21)",
+              _set("load_valve", "natural_frequency_rad_s"),
+              lambda b: b.load_valve.natural_frequency_rad_s, tol=0.2, typical=377.0),
+    Parameter("dead_volume_test", "factor", "-", 0.2, 5.0,
+              "test cylinder hose + dead volumes (5.6)-(5.7), x both chambers",
+              _scale_fields("test_cylinder", "dead_volume"), tol=0.15),
+    Parameter("dead_volume_load", "factor", "-", 0.2, 5.0,
+              "load cylinder hose + dead volumes, x both chambers",
+              _scale_fields("load_cylinder", "dead_volume"), tol=0.15),
+    Parameter("bulk_modulus_bar", "value", "bar", 1000.0, 20000.0,
+              "pure-oil bulk modulus beta_F (5.12)",
+              _set("fluid", "bulk_modulus_bar"), lambda b: b.fluid.bulk_modulus_bar,
+              tol=0.15, typical=7000.0),
+    Parameter("air_ratio", "value", "-", 0.0, 0.05,
+              "free air at atmospheric pressure eps_A0 (5.15)",
+              _set("fluid", "air_ratio"), lambda b: b.fluid.air_ratio,
+              tol=0.002, absolute=True, typical=0.005),
+    Parameter("valve_leakage_test_l_min", "value", "L/min", 0.0, 20.0,
+              "test valve internal leakage at its rating pressure (C.2.1)",
+              _set("test_valve", "leakage_l_min"), lambda b: b.test_valve.leakage_l_min,
+              tol=0.3, absolute=True, typical=1.0),
+    Parameter("leak_internal_mm2", "value", "mm2", 0.0, 10.0,
+              "internal leakage orifice A_LeakInt (5.9)",
+              _set("leakage", "internal_area_mm2"), lambda b: b.leakage.internal_area_mm2,
+              tol=0.02, absolute=True, typical=0.1),
+    Parameter("leak_external_1_mm2", "value", "mm2", 0.0, 10.0,
+              "external leakage orifice chamber 1 A_LeakExt1 (5.10)",
+              _set("leakage", "external_1_area_mm2"),
+              lambda b: b.leakage.external_1_area_mm2, tol=0.02, absolute=True, typical=0.1),
+    Parameter("leak_external_2_mm2", "value", "mm2", 0.0, 10.0,
+              "external leakage orifice chamber 2 A_LeakExt2 (5.11)",
+              _set("leakage", "external_2_area_mm2"),
+              lambda b: b.leakage.external_2_area_mm2, tol=0.02, absolute=True, typical=0.1),
+    Parameter("viscous_friction_ns_m", "value", "Ns/m", 0.0, 1e5,
+              "viscous friction B (5.3)", _set("mechanics", "viscous_friction_ns_m"),
+              lambda b: b.mechanics.viscous_friction_ns_m, tol=0.15, typical=1e4),
+    Parameter("coulomb_friction_n", "value", "N", 0.0, 2e4,
+              "Coulomb friction F_c (5.3)", _set("mechanics", "coulomb_friction_n"),
+              lambda b: b.mechanics.coulomb_friction_n, tol=0.3, typical=200.0),
+]}
+
+#: signals compared and the sensor sigma that scales each (bench.sensors field, factor)
+SIGNAL_SIGMA = {
+    "x": ("position_sigma_mm", 1e-3),
+    "p1": ("test_pressure_sigma_bar", 1e5),
+    "p2": ("test_pressure_sigma_bar", 1e5),
+    "p3": ("load_pressure_sigma_bar", 1e5),
+    "p4": ("load_pressure_sigma_bar", 1e5),
+}
+MIN_SIGMA = {"x": 1e-5, "p1": 0.1e5, "p2": 0.1e5, "p3": 0.1e5, "p4": 0.1e5}
+
+
+def bench_for(base: Bench, values: dict[str, float]) -> Bench:
+    """``base`` with identified values applied (validated like a bench file)."""
+    d = base.model_dump()
+    for name, v in values.items():
+        if name not in PARAMETERS:
+            raise ConfigError(f"unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
+        PARAMETERS[name].apply(d, float(v))
+    return validate_dict(Bench, d, source="identified bench")
+
+
+@dataclass
+class FitResult:
+    names: list[str]
+    estimate: np.ndarray
+    ci95: np.ndarray  # half-widths
+    correlation: np.ndarray
+    determined: list[bool]
+    start: np.ndarray
+    cost_start: float
+    cost: float
+    n_residuals: int
+    nfev: int
+    signals: list[str]
+    rms_scaled_residual: float
+    message: str = ""
+
+    def table(self) -> list[dict]:
+        out = []
+        for i, n in enumerate(self.names):
+            p = PARAMETERS[n]
+            out.append({"name": n, "unit": p.unit, "start": float(self.start[i]),
+                        "estimate": float(self.estimate[i]), "ci95": float(self.ci95[i]),
+                        "determined": bool(self.determined[i]),
+                        "description": p.description})
+        return out
+
+    def values(self, only_determined: bool = True) -> dict[str, float]:
+        return {n: float(self.estimate[i]) for i, n in enumerate(self.names)
+                if self.determined[i] or not only_determined}
+
+    def correlated_pairs(self, threshold: float = 0.9) -> list[tuple[str, str, float]]:
+        out = []
+        for i in range(len(self.names)):
+            for j in range(i + 1, len(self.names)):
+                r = self.correlation[i, j]
+                if np.isfinite(r) and abs(r) >= threshold:
+                    out.append((self.names[i], self.names[j], float(r)))
+        return out
+
+    def as_dict(self) -> dict:
+        return {"parameters": self.table(),
+                "correlation": {"names": self.names,
+                                "matrix": [[None if not np.isfinite(c) else float(c)
+                                            for c in row] for row in self.correlation]},
+                "correlated_pairs": [list(p) for p in self.correlated_pairs()],
+                "cost_start": self.cost_start, "cost": self.cost,
+                "n_residuals": self.n_residuals, "nfev": self.nfev,
+                "signals": self.signals, "rms_scaled_residual": self.rms_scaled_residual,
+                "message": self.message}
+
+
+class Problem:
+    """Residuals of the replay of ``recs`` as a function of the named parameters."""
+
+    def __init__(self, base: Bench, recs: list[Recording], names: list[str],
+                 window_s: float | None = 1.0, signals=("x", "p1", "p2", "p3", "p4"),
+                 decimate: int = 2):
+        unknown = [n for n in names if n not in PARAMETERS]
+        if unknown:
+            raise ConfigError(f"unknown parameter(s) {', '.join(unknown)}; known: "
+                              f"{', '.join(PARAMETERS)}")
+        if not names:
+            raise ConfigError("no parameters to fit")
+        self.base = base
+        self.names = list(names)
+        self.signals = [s for s in signals if s in SIGNAL_SIGMA]
+        self.decimate = max(1, int(decimate))
+        dt = 1.0 / base.sensors.sample_rate_hz
+        self.windows: list[rp.Prepared] = []
+        for r in recs:
+            r = rp.resample(r, dt)
+            sm = rp.smooth_signals(r)
+            for a, b in rp.windows(len(r.t), dt, window_s):
+                self.windows.append(rp.prepare_window(r, a, b, sm))
+        self.sigma = {s: max(getattr(base.sensors, SIGNAL_SIGMA[s][0]) * SIGNAL_SIGMA[s][1],
+                             MIN_SIGMA[s]) for s in self.signals}
+        self.nfev = 0
+
+    def start(self) -> np.ndarray:
+        return np.array([PARAMETERS[n].get(self.base) for n in self.names], dtype=float)
+
+    def bench(self, theta: np.ndarray) -> tuple[Bench, float]:
+        vals = dict(zip(self.names, theta, strict=True))
+        neg = vals.pop("flow_gain_test_neg", 1.0)
+        return bench_for(self.base, vals), float(neg)
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        self.nfev += 1
+        bench, neg = self.bench(theta)
+        parts = []
+        for w in self.windows:
+            try:
+                res = rp.replay_window(bench, w, neg)
+            except SimulationError:
+                return np.full(self.n_res, 1e3)
+            for s in self.signals:
+                col = rp.COMPARED[s]
+                parts.append(((res[col] - w.rec[s]) / self.sigma[s])[::self.decimate])
+        return np.concatenate(parts)
+
+    @property
+    def n_res(self) -> int:
+        return sum(len(range(0, len(w.rec.t), self.decimate)) for w in self.windows) * len(
+            self.signals)
+
+
+def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | None = 1.0,
+        signals=("x", "p1", "p2", "p3", "p4"), decimate: int = 2, max_nfev: int = 200,
+        start: dict[str, float] | None = None) -> FitResult:
+    """Least-squares simulation-error fit; see the module docstring."""
+    prob = Problem(base, recs, names, window_s, signals, decimate)
+    x0 = prob.start()
+    if start:
+        for i, n in enumerate(prob.names):
+            if n in start:
+                x0[i] = start[n]
+    lo = np.array([PARAMETERS[n].lo for n in prob.names])
+    hi = np.array([PARAMETERS[n].hi for n in prob.names])
+    x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    typ = np.array([PARAMETERS[n].typical for n in prob.names])
+    r0 = prob.residuals(x0)
+    sol = least_squares(prob.residuals, x0, bounds=(lo, hi), x_scale=typ, diff_step=1e-3,
+                        method="trf", max_nfev=max_nfev, xtol=1e-6, ftol=1e-8)
+    m, k = len(sol.fun), len(x0)
+    s2 = float(sol.fun @ sol.fun) / max(m - k, 1)
+    J = sol.jac
+    cov = _covariance(J, s2)
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sd[~np.isfinite(np.diag(cov))] = np.inf
+    ci = 1.96 * sd
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    corr[~np.isfinite(corr)] = np.nan
+    det = []
+    for i, n in enumerate(prob.names):
+        p = PARAMETERS[n]
+        lim = p.tol if p.absolute else p.tol * abs(sol.x[i])
+        at_bound = min(sol.x[i] - lo[i], hi[i] - sol.x[i]) < 1e-6 * (hi[i] - lo[i])
+        ok = bool(np.isfinite(ci[i]) and ci[i] <= lim)
+        if at_bound and not (p.absolute and sol.x[i] - lo[i] < 1e-6 * (hi[i] - lo[i])):
+            ok = False  # stuck at a limit: the data push it outside the physical range
+        det.append(ok)
+    return FitResult(prob.names, sol.x, ci, corr, det, x0, float(0.5 * r0 @ r0),
+                     float(sol.cost), m, prob.nfev, prob.signals, float(np.sqrt(s2)),
+                     sol.message)
+
+
+def _covariance(J: np.ndarray, s2: float) -> np.ndarray:
+    """s^2 (J^T J)^-1 by SVD; directions the data do not see get infinite variance."""
+    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    tol = np.finfo(float).eps * max(J.shape) * (sv[0] if sv.size else 0.0) * 1e3
+    k = J.shape[1]
+    if sv.size == 0 or sv[0] == 0:
+        return np.full((k, k), np.inf)
+    inv = np.zeros(k)
+    ok = sv > tol
+    inv[ok] = 1.0 / sv[ok] ** 2
+    cov = (vt.T * inv) @ vt * s2
+    if not ok.all():  # unobservable direction: infinite variance on the parameters in it
+        for j in np.flatnonzero(~ok):
+            bad = np.abs(vt[j]) > 1e-6
+            cov[bad, :] = np.inf
+            cov[:, bad] = np.inf
+    return cov

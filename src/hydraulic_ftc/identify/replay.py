@@ -1,0 +1,255 @@
+"""Replay a recording through the model: the simulator's own open-loop path.
+
+The recorded valve commands are the open-loop profile of
+:func:`hydraulic_ftc.sim.simulate.prepare` (``controller="open_loop"``), the measured supply
+and tank pressures (and the external force, if recorded) its time-varying inputs, noise off.
+A window starts from the measured state (position, velocity, the four pressures, spools at
+the last command), so a long recording can be replayed in windows that do not accumulate
+the open-loop drift of an integrating plant. The compared outputs are the model's
+*measured* signals (pressure-sensor lag included), like the recording's.
+
+The "measured pressures into the mechanical equation" mode (thesis 11.1, fig. 11.3) is
+:func:`mechanical_replay`: only Newton's law (5.1)-(5.3) is integrated, driven by the
+measured pressures, with the friction, pressure-force and end-stop functions of
+:mod:`hydraulic_ftc.physics.rig` and its split integrator for the stiff Coulomb part.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.signal import savgol_filter
+
+from hydraulic_ftc import trajectories as tr
+from hydraulic_ftc.config import Bench
+from hydraulic_ftc.config.derived import plant_params
+from hydraulic_ftc.identify.recording import REPLAY_SIGNALS, Recording, RecordingError
+from hydraulic_ftc.physics import indices as ix
+from hydraulic_ftc.physics import rig
+from hydraulic_ftc.sensors import lag_init
+from hydraulic_ftc.sim.simulate import prepare, run_prepared
+
+#: compared signals: recording name -> model's measured column
+COMPARED = {"x": "x_meas", "v": "v_meas", "p1": "p1_meas", "p2": "p2_meas",
+            "p3": "p3_meas", "p4": "p4_meas"}
+
+SMOOTH_WINDOW = 21  # samples of the Savitzky-Golay smoother of initial states and inputs
+
+
+def resample(rec: Recording, dt: float) -> Recording:
+    """The recording on the grid of period ``dt``: signals linear, commands held."""
+    if abs(rec.dt - dt) <= 1e-9 * dt:
+        return rec
+    t = np.arange(0.0, rec.t[-1] + 0.5 * dt, dt)
+    t = t[t <= rec.t[-1] + 1e-12]
+    sig = {}
+    for name, v in rec.signals.items():
+        if name in ("u_t", "u_l"):
+            idx = np.clip(np.searchsorted(rec.t, t, side="right") - 1, 0, len(rec.t) - 1)
+            sig[name] = v[idx]
+        else:
+            sig[name] = np.interp(t, rec.t, v)
+    return Recording(t, sig, rec.source, dict(rec.meta, resampled_from_dt=rec.dt))
+
+
+def _smooth(v: np.ndarray, deriv: int = 0, dt: float = 1.0) -> np.ndarray:
+    w = min(SMOOTH_WINDOW, len(v) - (1 - len(v) % 2))
+    if w < 5:
+        return np.gradient(v, dt) if deriv else v.copy()
+    return savgol_filter(v, w, 2, deriv=deriv, delta=dt)
+
+
+@dataclass
+class Prepared:
+    """Inputs of one replay window that do not depend on the model parameters."""
+
+    rec: Recording  # the window
+    i0: int  # first sample in the whole recording
+    u: np.ndarray  # (n, 2) commands
+    inputs: dict
+    s0_meas: dict  # x, v, p1..p4 at the start, smoothed
+    u_prev: np.ndarray  # command applied just before the window
+
+
+def prepare_window(rec: Recording, i0: int, i1: int, smoothed: dict | None = None) -> Prepared:
+    rec.require(REPLAY_SIGNALS, "a model replay")
+    n = len(rec.t)
+    i0, i1 = max(0, int(i0)), min(n, int(i1))
+    if i1 - i0 < 10:
+        raise RecordingError(f"{rec.source}: replay window [{i0}, {i1}) shorter than 10 samples")
+    sm = smoothed if smoothed is not None else smooth_signals(rec)
+    w = rec.slice(i0, i1)
+    u = np.column_stack([w["u_t"], w["u_l"]])
+    ps = sm["ps"][i0:i1]
+    pt = np.clip(sm["pt"][i0:i1], 0.0, None)
+    ps = np.maximum(ps, pt + 1e5)
+    inputs = {"ps": ps, "pt": pt}
+    if rec.has("f_ext"):
+        inputs["f_ext"] = rec["f_ext"][i0:i1]
+    s0 = {k: float(sm[k][i0]) for k in ("x", "v", "p1", "p2", "p3", "p4")}
+    u_prev = u[0] if i0 == 0 else np.array([rec["u_t"][i0 - 1], rec["u_l"][i0 - 1]])
+    return Prepared(w, i0, u, inputs, s0, np.asarray(u_prev, dtype=float))
+
+
+def smooth_signals(rec: Recording) -> dict[str, np.ndarray]:
+    """Smoothed x, v, pressures (initial states of windows, supply/tank inputs)."""
+    out = {k: _smooth(rec[k]) for k in ("x", "p1", "p2", "p3", "p4", "ps", "pt")}
+    out["v"] = _smooth(rec["v"]) if rec.has("v") else _smooth(rec["x"], 1, rec.dt)
+    return out
+
+
+def windows(n: int, dt: float, window_s: float | None) -> list[tuple[int, int]]:
+    """Sample ranges of consecutive replay windows (the whole recording if None)."""
+    if window_s is None or window_s <= 0:
+        return [(0, n)]
+    m = max(10, int(round(window_s / dt)))
+    edges = list(range(0, n, m))
+    out = [(a, min(a + m, n)) for a in edges]
+    if len(out) > 1 and out[-1][1] - out[-1][0] < m // 2:  # merge a short tail
+        out[-2] = (out[-2][0], n)
+        out.pop()
+    return out
+
+
+def replay_window(bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0):
+    """Simulate one window open loop; returns the :class:`~hydraulic_ftc.sim.result.Result`.
+
+    ``neg_flow_ratio`` scales the test-valve command where it is negative: the flow gain of
+    the negative spool direction relative to the bench's (5.16)-(5.20) gain, which is
+    linear in the spool opening.
+    """
+    u = w.u.copy()
+    if neg_flow_ratio != 1.0:
+        neg = u[:, 0] < 0
+        u[neg, 0] = np.clip(u[neg, 0] * neg_flow_ratio, -1.0, 1.0)
+    x0 = w.s0_meas["x"]
+    n = len(w.rec.t)
+    z = np.zeros(n)
+    traj = tr.Trajectory("replay", w.rec.t, np.full(n, x0), z, z, z)
+    prep = prepare(bench, traj, controller="open_loop", noise=False, seed=None,
+                   inputs=w.inputs, valve_profile=u)
+    p = prep.p
+    s0 = prep.s0
+    s0[ix.X_POS] = x0
+    s0[ix.X_VEL] = w.s0_meas["v"]
+    lo = 1.0 - p[ix.P_ATM]
+    ps0 = prep.sched[0, ix.S_PS]
+    for name, i in (("p1", ix.P1), ("p2", ix.P2), ("p3", ix.P3), ("p4", ix.P4)):
+        s0[i] = min(max(w.s0_meas[name], lo), ps0)
+    up = w.u_prev.copy()
+    if neg_flow_ratio != 1.0 and up[0] < 0:
+        up[0] = max(up[0] * neg_flow_ratio, -1.0)
+    s0[ix.XV_T], s0[ix.XV_L] = up
+    s0[ix.XVD_T] = s0[ix.XVD_L] = 0.0
+    lag_init(prep.lag0, s0, prep.sched[0])
+    return run_prepared(prep)
+
+
+def replay(bench: Bench, rec: Recording, window_s: float | None = None,
+           neg_flow_ratio: float = 1.0) -> dict[str, np.ndarray]:
+    """Replay the whole recording (in windows) and return the model's signals.
+
+    Keys: ``t`` and for each of :data:`COMPARED` the model's measured signal, plus the
+    model's chamber states and valve flows (``q1``..``q4`` into the chambers) for plots.
+    """
+    dt = 1.0 / bench.sensors.sample_rate_hz
+    rec = resample(rec, dt)
+    sm = smooth_signals(rec)
+    n = len(rec.t)
+    out = {k: np.empty(n) for k in list(COMPARED) + ["xv_t", "xv_l", "q1", "q2", "q3", "q4"]}
+    p = plant_params(bench)
+    for a, b in windows(n, dt, window_s):
+        w = prepare_window(rec, a, b, sm)
+        res = replay_window(bench, w, neg_flow_ratio)
+        for k, col in COMPARED.items():
+            out[k][a:b] = res[col]
+        out["xv_t"][a:b] = res["xv_t"]
+        out["xv_l"][a:b] = res["xv_l"]
+        q = valve_flow_series(res, p)
+        for j in range(4):
+            out[f"q{j + 1}"][a:b] = q[:, j]
+    out["t"] = rec.t
+    return out
+
+
+def valve_flow_series(res, p: np.ndarray) -> np.ndarray:
+    """Valve port flows Q1..Q4 [m3/s] of a result, from (5.16)-(5.20) on its states."""
+    return _valve_flows(res["xv_t"], res["xv_l"], res["p1"], res["p2"], res["p3"],
+                        res["p4"], res["ps"], res["pt"], p)
+
+
+@njit(cache=True, error_model="numpy")
+def _valve_flows(xt, xl, p1, p2, p3, p4, ps, pt, p):
+    n = xt.shape[0]
+    q = np.empty((n, 4))
+    for k in range(n):
+        q[k, 0], q[k, 1] = rig.valve_flows(xt[k], p1[k], p2[k], ps[k], pt[k], p[ix.KQ_T],
+                                           p[ix.DP_TR])
+        q[k, 2], q[k, 3] = rig.valve_flows(xl[k], p3[k], p4[k], ps[k], pt[k], p[ix.KQ_L],
+                                           p[ix.DP_TR])
+    return q
+
+
+# --- measured pressures into the mechanical equation -------------------------------------
+
+@njit(cache=True, error_model="numpy")
+def _mech_kernel(x0, v0, pr, fext, p, dt, n_sub):
+    """Newton (5.1)-(5.3) driven by pressures ``pr`` (n, 4), held over each sample."""
+    n = pr.shape[0]
+    xs = np.empty(n)
+    vs = np.empty(n)
+    s = np.zeros(ix.N_STATE)
+    sched = np.zeros(ix.N_SCHED)
+    x, v = x0, v0
+    h = dt / n_sub
+    m = p[ix.MASS]
+    for k in range(n):
+        xs[k] = x
+        vs[k] = v
+        s[ix.P1], s[ix.P2], s[ix.P3], s[ix.P4] = pr[k, 0], pr[k, 1], pr[k, 2], pr[k, 3]
+        f_p = rig.test_force(s, p) - rig.load_force(s, p) - fext[k]
+        for _ in range(n_sub):
+            # Strang splitting as rig.rk4_step: stiff Coulomb part implicit, rest by RK2
+            v = rig.friction_substep(v, 0.5 * h, sched, p)
+            a1 = (f_p + rig.end_stop_force(x, v, p)
+                  - rig.friction_force(v, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_SPLIT])) / m
+            xm = x + 0.5 * h * v
+            vm = v + 0.5 * h * a1
+            a2 = (f_p + rig.end_stop_force(xm, vm, p)
+                  - rig.friction_force(vm, p[ix.B_VISC], p[ix.F_COUL], p[ix.K_SPLIT])) / m
+            x = x + h * vm
+            v = v + h * a2
+            v = rig.friction_substep(v, 0.5 * h, sched, p)
+    return xs, vs
+
+
+def mechanical_replay(bench: Bench, rec: Recording, window_s: float | None = None,
+                      n_sub: int | None = None) -> dict[str, np.ndarray]:
+    """Position and velocity from Newton's law alone, driven by the measured pressures.
+
+    Thesis 11.1 (fig. 11.3): "the measured pressures are used directly in the mechanical
+    equation, omitting the orifice equation and continuity equation". Each window starts
+    from the measured (smoothed) position and velocity.
+    """
+    rec.require(("x", "p1", "p2", "p3", "p4"), "the mechanical-equation replay")
+    p = plant_params(bench)
+    dt = 1.0 / bench.sensors.sample_rate_hz
+    rec = resample(rec, dt)
+    if n_sub is None:  # the explicit part: viscous + wide Coulomb slope, end stop
+        rate = (p[ix.B_VISC] + p[ix.F_COUL] / p[ix.K_SPLIT]) / p[ix.MASS]
+        rate = max(rate, math.sqrt(p[ix.K_STOP] / p[ix.MASS]))
+        n_sub = max(1, math.ceil(dt * rate / 1.0))
+    sm = smooth_signals(rec)
+    pr = np.ascontiguousarray(np.column_stack([rec[c] for c in ("p1", "p2", "p3", "p4")]))
+    fext = rec["f_ext"] if rec.has("f_ext") else np.zeros(len(rec.t))
+    n = len(rec.t)
+    xs, vs = np.empty(n), np.empty(n)
+    for a, b in windows(n, dt, window_s):
+        xa, va = _mech_kernel(float(sm["x"][a]), float(sm["v"][a]),
+                              np.ascontiguousarray(pr[a:b]), np.ascontiguousarray(fext[a:b]),
+                              p, dt, int(n_sub))
+        xs[a:b], vs[a:b] = xa, va
+    return {"t": rec.t, "x": xs, "v": vs}
