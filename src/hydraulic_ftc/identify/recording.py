@@ -421,6 +421,9 @@ def _read_tdms(path: Path, cmap: ChannelMap | None) -> Recording:
     from nptdms import TdmsFile
 
     src = str(path)
+    with path.open("rb") as fh:  # every TDMS segment starts with the tag "TDSm"
+        if fh.read(4) != b"TDSm":
+            raise RecordingError(f"{path}: not a readable TDMS file (no TDSm lead-in)")
     try:
         f = TdmsFile.read(path)
     except Exception as e:  # npTDMS raises ValueError/struct.error/... on a broken file
