@@ -223,6 +223,8 @@ class Problem:
         self.sigma = {s: max(getattr(base.sensors, SIGNAL_SIGMA[s][0]) * SIGNAL_SIGMA[s][1],
                              MIN_SIGMA[s]) for s in self.signals}
         self.nfev = 0
+        self._prep0 = [None] * len(self.windows)
+        self._checked = False
 
     def start(self) -> np.ndarray:
         return np.array([PARAMETERS[n].get(self.base) for n in self.names], dtype=float)
@@ -236,15 +238,30 @@ class Problem:
         self.nfev += 1
         bench, neg = self.bench(theta)
         parts = []
-        for w in self.windows:
+        for i, w in enumerate(self.windows):
             try:
-                res = rp.replay_window(bench, w, neg)
+                if self._prep0[i] is None:
+                    self._prep0[i] = rp.prepare_replay(self.base, w)
+                if not self._checked:
+                    self._check_fast_path(bench, w, neg, self._prep0[i])
+                res = rp.replay_window(bench, w, neg, self._prep0[i])
             except SimulationError:
                 return np.full(self.n_res, 1e3)
             for s in self.signals:
                 col = rp.COMPARED[s]
                 parts.append(((res[col] - w.rec[s]) / self.sigma[s])[::self.decimate])
         return np.concatenate(parts)
+
+    def _check_fast_path(self, bench, w, neg, prep0) -> None:
+        """The re-used problem must equal a fresh :func:`sim.simulate.prepare` (once)."""
+        a = rp.prepare_replay(bench, w, neg)
+        b = rp.reprepare(prep0, bench, w, neg)
+        for f in ("p", "sched", "sp", "u_profile", "s0", "lag0", "noise", "ref", "cp"):
+            if not np.array_equal(getattr(a, f), getattr(b, f)):
+                raise SimulationError(f"internal: replay fast path differs in {f!r}")
+        if a.n_sub != b.n_sub:
+            raise SimulationError("internal: replay fast path differs in n_sub")
+        self._checked = True
 
     @property
     def n_res(self) -> int:

@@ -114,23 +114,78 @@ def windows(n: int, dt: float, window_s: float | None) -> list[tuple[int, int]]:
     return out
 
 
-def replay_window(bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0):
-    """Simulate one window open loop; returns the :class:`~hydraulic_ftc.sim.result.Result`.
-
-    ``neg_flow_ratio`` scales the test-valve command where it is negative: the flow gain of
-    the negative spool direction relative to the bench's (5.16)-(5.20) gain, which is
-    linear in the spool opening.
-    """
+def _commands(w: Prepared, neg_flow_ratio: float) -> np.ndarray:
     u = w.u.copy()
     if neg_flow_ratio != 1.0:
         neg = u[:, 0] < 0
         u[neg, 0] = np.clip(u[neg, 0] * neg_flow_ratio, -1.0, 1.0)
+    return u
+
+
+def prepare_replay(bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0):
+    """The simulator's open-loop problem of one window (:func:`sim.simulate.prepare`),
+    started from the measured state."""
+    u = _commands(w, neg_flow_ratio)
     x0 = w.s0_meas["x"]
     n = len(w.rec.t)
     z = np.zeros(n)
     traj = tr.Trajectory("replay", w.rec.t, np.full(n, x0), z, z, z)
     prep = prepare(bench, traj, controller="open_loop", noise=False, seed=None,
                    inputs=w.inputs, valve_profile=u)
+    _start_from_measured(prep, w, neg_flow_ratio)
+    return prep
+
+
+def reprepare(prep0, bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0):
+    """:func:`prepare_replay` for new plant parameters, reusing what does not depend on
+    them (trajectory, sensors, inputs): only the plant vector, the bench's constant
+    schedule columns (leak areas, air), the sub-step count and the sensor lag factor
+    that depends on it change. Checked against :func:`prepare_replay` by the tests and
+    once per fit (:class:`hydraulic_ftc.identify.fit.Problem`)."""
+    from dataclasses import replace
+
+    from hydraulic_ftc.config.derived import (
+        constant_schedule_row,
+        required_substeps,
+        sensor_params,
+    )
+    from hydraulic_ftc.sensors import sensor_vector
+
+    sched = prep0.sched.copy()
+    row = constant_schedule_row(bench)
+    for i in (ix.S_ALI, ix.S_ALE1, ix.S_ALE2, ix.S_EPS):
+        sched[:, i] = row[i]
+    n_sub = max(bench.simulation.plant_substeps, required_substeps(bench, sched))
+    key = prep0.bench.sensors.model_dump_json()  # the sensors are never fitted
+    sens = _SENSORS.get(key)
+    if sens is None:
+        sens = _SENSORS[key] = sensor_params(prep0.bench)
+    prep = replace(prep0, bench=bench, p=plant_params(bench), sched=sched, n_sub=n_sub,
+                   sp=sensor_vector(sens, prep0.dt / n_sub),
+                   u_profile=np.ascontiguousarray(_commands(w, neg_flow_ratio)),
+                   s0=prep0.s0.copy(), lag0=prep0.lag0.copy())
+    _start_from_measured(prep, w, neg_flow_ratio)
+    return prep
+
+
+_SENSORS: dict[str, object] = {}
+
+
+def replay_window(bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0, prep0=None):
+    """Simulate one window open loop; returns the :class:`~hydraulic_ftc.sim.result.Result`.
+
+    ``neg_flow_ratio`` scales the test-valve command where it is negative: the flow gain of
+    the negative spool direction relative to the bench's (5.16)-(5.20) gain, which is
+    linear in the spool opening. ``prep0``: a :func:`prepare_replay` of the same window
+    to reuse (:func:`reprepare`).
+    """
+    prep = (prepare_replay(bench, w, neg_flow_ratio) if prep0 is None
+            else reprepare(prep0, bench, w, neg_flow_ratio))
+    return run_prepared(prep)
+
+
+def _start_from_measured(prep, w: Prepared, neg_flow_ratio: float) -> None:
+    x0 = w.s0_meas["x"]
     p = prep.p
     s0 = prep.s0
     s0[ix.X_POS] = x0
@@ -145,7 +200,6 @@ def replay_window(bench: Bench, w: Prepared, neg_flow_ratio: float = 1.0):
     s0[ix.XV_T], s0[ix.XV_L] = up
     s0[ix.XVD_T] = s0[ix.XVD_L] = 0.0
     lag_init(prep.lag0, s0, prep.sched[0])
-    return run_prepared(prep)
 
 
 def replay(bench: Bench, rec: Recording, window_s: float | None = None,
