@@ -134,3 +134,43 @@ def test_internal_leakage_from_position_holds():
     assert est["leak_internal_mm2"] == pytest.approx(0.3, rel=0.1)
     assert est["flow_gain_test"] == pytest.approx(0.88, rel=0.02)
     assert all(r.determined)
+
+
+@pytest.fixture(scope="module")
+def step_plan():
+    t, u = ex.step_experiment(BENCH)
+    z = np.zeros(len(t))
+    return tr.Trajectory("step", t, z, z, z, z), u
+
+
+@pytest.mark.parametrize("truth, name, tol", [
+    ({"spool_bandwidth_test": 300.0}, "spool_bandwidth_test", 30.0),  # +-10 %
+    ({"bulk_modulus_bar": 5500.0}, "bulk_modulus_bar", 275.0),  # +-5 %
+    ({"air_ratio": 0.01}, "air_ratio", 0.003),  # absolute
+])
+def test_spool_bandwidth_bulk_modulus_and_air_from_valve_steps(step_plan, truth, name, tol):
+    """One quantity differs from the default at a time; fitted with the test flow gain."""
+    traj, u = step_plan
+    res = hf.simulate(bench_for(BENCH, truth), trajectory=traj, controller="open_loop",
+                      valve_profile=u, noise=True, seed=3)
+    r = fit(BENCH, [as_recording(res)], ["flow_gain_test", name])
+    est = dict(zip(r.names, r.estimate, strict=True))
+    assert est[name] == pytest.approx(truth[name], abs=tol)
+    assert est["flow_gain_test"] == pytest.approx(1.0, abs=0.005)
+    assert all(r.determined)
+
+
+def test_flow_gain_per_direction(step_plan):
+    """A valve whose negative spool direction passes 10 % less flow: the plant receives
+    the negative commands scaled by 0.9, the recording holds the commands sent."""
+    traj, u = step_plan
+    ua = u.copy()
+    ua[ua[:, 0] < 0, 0] *= 0.9
+    res = hf.simulate(BENCH, trajectory=traj, controller="open_loop", valve_profile=ua,
+                      noise=True, seed=3)
+    rec = as_recording(res)
+    rec.signals["u_t"] = u[:, 0].copy()
+    r = fit(BENCH, [rec], ["flow_gain_test", "flow_gain_test_neg"])
+    est = dict(zip(r.names, r.estimate, strict=True))
+    assert est["flow_gain_test"] == pytest.approx(1.0, abs=0.01)
+    assert est["flow_gain_test_neg"] == pytest.approx(0.9, abs=0.01)

@@ -218,7 +218,8 @@ class Problem:
         for r in recs:
             r = rp.resample(r, dt)
             sm = rp.smooth_signals(r)
-            for a, b in rp.windows(len(r.t), dt, window_s):
+            u = np.column_stack([r["u_t"], r["u_l"]])
+            for a, b in rp.windows(len(r.t), dt, window_s, u):
                 self.windows.append(rp.prepare_window(r, a, b, sm))
         self.sigma = {s: max(getattr(base.sensors, SIGNAL_SIGMA[s][0]) * SIGNAL_SIGMA[s][1],
                              MIN_SIGMA[s]) for s in self.signals}
@@ -283,12 +284,23 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
     hi = np.array([PARAMETERS[n].hi for n in prob.names])
     x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
     typ = np.array([PARAMETERS[n].typical for n in prob.names])
+    # the optimiser works on z = 1 + (theta - theta0) / typical: O(1) variables whose
+    # finite-difference steps (relative to |z|) are 1e-3 typical, also where theta0 = 0
+    def theta(z):
+        return x0 + typ * (z - 1.0)
+
+    def res_z(z):
+        return prob.residuals(np.clip(theta(z), lo, hi))
+
     r0 = prob.residuals(x0)
-    sol = least_squares(prob.residuals, x0, bounds=(lo, hi), x_scale=typ, diff_step=1e-3,
-                        method="trf", max_nfev=max_nfev, xtol=1e-6, ftol=1e-8)
+    sol = least_squares(res_z, np.ones_like(x0), bounds=(1 + (lo - x0) / typ,
+                                                         1 + (hi - x0) / typ),
+                        diff_step=1e-3, method="trf", max_nfev=max_nfev, xtol=1e-6,
+                        ftol=1e-8)
     m, k = len(sol.fun), len(x0)
     s2 = float(sol.fun @ sol.fun) / max(m - k, 1)
-    J = sol.jac
+    J = sol.jac / typ[None, :]  # d r / d theta
+    sol.x = np.clip(theta(sol.x), lo, hi)
     cov = _covariance(J, s2)
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     sd[~np.isfinite(np.diag(cov))] = np.inf

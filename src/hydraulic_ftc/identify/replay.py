@@ -37,6 +37,8 @@ COMPARED = {"x": "x_meas", "v": "v_meas", "p1": "p1_meas", "p2": "p2_meas",
             "p3": "p3_meas", "p4": "p4_meas"}
 
 SMOOTH_WINDOW = 21  # samples of the Savitzky-Golay smoother of initial states and inputs
+SUPPLY_FILTER_HZ = 10.0  # measured supply/tank pressure -> model input (noise 0.75 bar)
+QUIET = 50  # samples of steady command before a window boundary (spool settled, 5.21)
 
 
 def resample(rec: Recording, dt: float) -> Recording:
@@ -53,6 +55,15 @@ def resample(rec: Recording, dt: float) -> Recording:
         else:
             sig[name] = np.interp(t, rec.t, v)
     return Recording(t, sig, rec.source, dict(rec.meta, resampled_from_dt=rec.dt))
+
+
+def _lowpass(v: np.ndarray, fc: float, dt: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+
+    if len(v) < 30 or fc >= 0.5 / dt:
+        return _smooth(v)
+    sos = butter(2, fc, fs=1.0 / dt, output="sos")
+    return sosfiltfilt(sos, v)
 
 
 def _smooth(v: np.ndarray, deriv: int = 0, dt: float = 1.0) -> np.ndarray:
@@ -89,29 +100,77 @@ def prepare_window(rec: Recording, i0: int, i1: int, smoothed: dict | None = Non
     inputs = {"ps": ps, "pt": pt}
     if rec.has("f_ext"):
         inputs["f_ext"] = rec["f_ext"][i0:i1]
-    s0 = {k: float(sm[k][i0]) for k in ("x", "v", "p1", "p2", "p3", "p4")}
+    s0 = initial_state(rec, sm, i0)
     u_prev = u[0] if i0 == 0 else np.array([rec["u_t"][i0 - 1], rec["u_l"][i0 - 1]])
     return Prepared(w, i0, u, inputs, s0, np.asarray(u_prev, dtype=float))
 
 
+def initial_state(rec: Recording, sm: dict, i0: int, max_half: int = 150) -> dict:
+    """Measured state at sample i0 for a replay start.
+
+    Inside a stretch of steady valve commands (|u - u(i0)| < 1e-3 on both valves) the
+    state is estimated from the whole stretch around i0 (up to ``max_half`` samples each
+    side) by straight-line fits (a slow drift, e.g. by leakage, is followed). With
+    closed valves the chambers are locked, so an initial pressure error would persist
+    through the replay; averaging keeps it well below the sensor noise. Elsewhere the
+    Savitzky-Golay smoothed values are used.
+    """
+    ut, ul = rec["u_t"], rec["u_l"]
+    n = len(ut)
+
+    def steady(j):
+        return abs(ut[j] - ut[i0]) < 1e-3 and abs(ul[j] - ul[i0]) < 1e-3
+
+    a = i0
+    while a > 0 and i0 - a < max_half and steady(a - 1):
+        a -= 1
+    b = i0 + 1
+    while b < n and b - i0 <= max_half and steady(b):
+        b += 1
+    if b - a < QUIET or (i0 > 0 and min(i0 - a, b - i0) < 10):
+        return {k: float(sm[k][i0]) for k in ("x", "v", "p1", "p2", "p3", "p4")}
+    tt = rec.t[a:b] - rec.t[i0]
+    out = {k: float(np.polyfit(tt, rec[k][a:b], 1)[1]) for k in ("p1", "p2", "p3", "p4")}
+    slope, icpt = np.polyfit(tt, rec["x"][a:b], 1)
+    out["x"], out["v"] = float(icpt), float(slope)
+    return out
+
+
 def smooth_signals(rec: Recording) -> dict[str, np.ndarray]:
     """Smoothed x, v, pressures (initial states of windows, supply/tank inputs)."""
-    out = {k: _smooth(rec[k]) for k in ("x", "p1", "p2", "p3", "p4", "ps", "pt")}
+    out = {k: _smooth(rec[k]) for k in ("x", "p1", "p2", "p3", "p4")}
+    for k in ("ps", "pt"):  # model inputs: low-passed (SUPPLY_FILTER_HZ, zero phase)
+        out[k] = _lowpass(rec[k], SUPPLY_FILTER_HZ, rec.dt)
     out["v"] = _smooth(rec["v"]) if rec.has("v") else _smooth(rec["x"], 1, rec.dt)
     return out
 
 
-def windows(n: int, dt: float, window_s: float | None) -> list[tuple[int, int]]:
-    """Sample ranges of consecutive replay windows (the whole recording if None)."""
+def windows(n: int, dt: float, window_s: float | None, u: np.ndarray | None = None
+            ) -> list[tuple[int, int]]:
+    """Sample ranges of consecutive replay windows (the whole recording if None).
+
+    With the commands ``u`` (n, 2), each boundary moves (by up to a quarter window) to a
+    quiet sample: small and steady commands, where the spools are at rest and the first
+    replayed sample (held at zero by the kernel's delay line) differs least.
+    """
     if window_s is None or window_s <= 0:
         return [(0, n)]
     m = max(10, int(round(window_s / dt)))
-    edges = list(range(0, n, m))
-    out = [(a, min(a + m, n)) for a in edges]
-    if len(out) > 1 and out[-1][1] - out[-1][0] < m // 2:  # merge a short tail
-        out[-2] = (out[-2][0], n)
-        out.pop()
-    return out
+    edges = list(range(m, n, m))
+    if edges and n - edges[-1] < m // 2:  # merge a short tail
+        edges.pop()
+    if u is not None and edges:
+        du = np.abs(np.diff(u, axis=0, prepend=u[:1])).sum(axis=1)
+        act = np.convolve(du, np.ones(2 * QUIET + 1), mode="same")  # activity around k
+        score = np.abs(u).sum(axis=1) + 10.0 * act
+        q = m // 4
+        moved = []
+        for e in edges:
+            a, b = max(e - q, (moved[-1] + QUIET) if moved else QUIET), min(e + q, n - 10)
+            moved.append(a + int(np.argmin(score[a:b])) if b > a else e)
+        edges = moved
+    bounds = [0] + edges + [n]
+    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
 def _commands(w: Prepared, neg_flow_ratio: float) -> np.ndarray:
@@ -215,7 +274,8 @@ def replay(bench: Bench, rec: Recording, window_s: float | None = None,
     n = len(rec.t)
     out = {k: np.empty(n) for k in list(COMPARED) + ["xv_t", "xv_l", "q1", "q2", "q3", "q4"]}
     p = plant_params(bench)
-    for a, b in windows(n, dt, window_s):
+    u = np.column_stack([rec["u_t"], rec["u_l"]])
+    for a, b in windows(n, dt, window_s, u):
         w = prepare_window(rec, a, b, sm)
         res = replay_window(bench, w, neg_flow_ratio)
         for k, col in COMPARED.items():
