@@ -86,8 +86,8 @@ def _verify_md(m: dict) -> str:
     for k, (u, f) in unit.items():
         a = m["model"].get(k)
         b = m["mechanical_equation"].get(k)
-        lines.append(f"| {k} | {100 * a['nrmse']:.2f} | {f * a['rms_si']:.3g} {u} | "
-                     + (f"{100 * b['nrmse']:.2f} | {f * b['rms_si']:.3g} {u} |" if b else "– | – |"))
+        mech = f"{100 * b['nrmse']:.2f} | {f * b['rms_si']:.3g} {u} |" if b else "– | – |"
+        lines.append(f"| {k} | {100 * a['nrmse']:.2f} | {f * a['rms_si']:.3g} {u} | {mech}")
     lines += ["", "NRMSE = RMS(model - measured) / (max - min of measured).",
               "Mech. eq.: Newton's law (5.1)-(5.3) driven by the measured pressures (11.1)."]
     return "\n".join(lines) + "\n"
