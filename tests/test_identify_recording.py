@@ -178,3 +178,40 @@ def test_cli_verify_refuses_a_bad_map_with_exit_2_and_writes_nothing(tmp_path):
                                  "--out", str(out)])
     assert r.exit_code == 2 and "needs signal(s) p1, p2" in r.output
     assert not out.exists()
+
+
+def test_runtime_layout_uses_the_sent_commands_and_si_units(sim_run, tmp_path):
+    """The runtime (rig/, issue 9) records seq, unit "SI", the controller's unlimited
+    u_t_cmd and the limited command sent, u_t: the replay needs the one sent."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
+
+    res, _ = sim_run
+    n = len(res["t"])
+    sent = res["u_t_cmd"]
+    unlimited = sent.copy()
+    unlimited[:5] = 1.3  # what the controller asked for before the limit
+    cols = [("seq", "-", "system", np.arange(n, dtype=float)), ("t", "s", "system", res["t"])]
+    cols += [(f"{c}_meas", "SI", "measurements", res[f"{c}_meas"])
+             for c in ("x", "v", "p1", "p2", "p3", "p4", "ps", "pt")]
+    cols += [("x", "m", "measurements", np.full(n, np.nan)),  # true state: NaN on hardware
+             ("u_t_cmd", "-", "commands", unlimited), ("u_l_cmd", "-", "commands",
+                                                       res["u_l_cmd"]),
+             ("u_t", "-", "commands", sent), ("u_l", "-", "commands", res["u_l_cmd"])]
+    with TdmsWriter(tmp_path / "recording.tdms") as w:
+        w.write_segment([RootObject()] + [GroupObject(g) for g in
+                                          ("system", "measurements", "commands",
+                                           "estimates")]
+                        + [ChannelObject(g, name, v, properties={"unit_string": u})
+                           for name, u, g, v in cols])
+    fields = [pa.field(name, pa.float64(), metadata={"unit": u, "group": g})
+              for name, u, g, _ in cols]
+    pq.write_table(pa.Table.from_arrays([pa.array(v) for *_, v in cols],
+                                        schema=pa.schema(fields)),
+                   tmp_path / "recording.parquet")
+    for f in ("recording.tdms", "recording.parquet"):
+        rec = read_recording(tmp_path / f)
+        np.testing.assert_array_equal(rec["u_t"], sent)
+        np.testing.assert_array_equal(rec["x"], res["x_meas"])
+        np.testing.assert_array_equal(rec["p2"], res["p2_meas"])

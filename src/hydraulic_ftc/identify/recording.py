@@ -80,6 +80,18 @@ _OWN_NAMES: dict[str, tuple[str, ...]] = {
     "x_ref": ("x_ref",),
 }
 _TIME_NAMES = ("t", "time", "time_s")
+# the runtime (rig/, issue 9) records a sequence number; its u_t / u_l are the commands
+# *sent* (limited to [-1, 1]; the safe command in a latch), u_t_cmd the controller's
+# unlimited output. The simulator's u_t is the command *applied* after the control delay
+# and its u_t_cmd the limited command of the sample, which the replay delays again.
+_RUNTIME_COMMANDS = {"u_t": ("u_t", "u_t_cmd"), "u_l": ("u_l", "u_l_cmd")}
+
+
+def _own_names(columns) -> dict[str, tuple[str, ...]]:
+    names = dict(_OWN_NAMES)
+    if "seq" in columns:
+        names.update(_RUNTIME_COMMANDS)
+    return names
 
 
 class RecordingError(ConfigError):
@@ -257,7 +269,7 @@ def _assemble(src: str, t: np.ndarray, raw: dict[str, tuple[str, np.ndarray]],
 
 def _unit_factor(src: str, channel: str, name: str, unit: str | None) -> float:
     dim = SIGNALS[name][0]
-    if unit is None or unit == "":
+    if unit is None or unit in ("", "SI"):
         return 1.0  # the project's own files are SI
     if unit not in UNITS[dim]:
         raise RecordingError(f"{src}: channel {channel!r}: unit {unit!r} is not a {dim} "
@@ -333,7 +345,7 @@ def _read_parquet_own(path: Path) -> Recording:
     t = _finite(str(path), tname, t_arr) * UNITS["time"].get(t_unit or "s", 1.0)
     t = _time_grid(str(path), tname, t)
     raw = {}
-    for name, options in _OWN_NAMES.items():
+    for name, options in _own_names(cols).items():
         col = next((c for c in options if c in cols), None)
         if col is None:
             continue
@@ -484,8 +496,8 @@ def _read_tdms(path: Path, cmap: ChannelMap | None) -> Recording:
                                  "wf_increment property")
         t = np.arange(len(c0)) * float(inc)
     raw = {}
-    for name, options in _OWN_NAMES.items():
-        col = next((c for c in options + (name,) if c in by_name), None)
+    for name, options in _own_names(by_name).items():
+        col = next((c for c in options if c in by_name), None)
         if col is None:
             continue
         c = by_name[col]
