@@ -174,3 +174,18 @@ def test_flow_gain_per_direction(step_plan):
     est = dict(zip(r.names, r.estimate, strict=True))
     assert est["flow_gain_test"] == pytest.approx(1.0, abs=0.01)
     assert est["flow_gain_test_neg"] == pytest.approx(0.9, abs=0.01)
+
+
+def test_which_leakage_needle_is_open_and_the_valve_leakage():
+    """External needle 1 opened (0.2 mm2), internal closed, valve leakage at its nominal
+    1.2 L/min at 140 bar (C.2.1): all three fitted from the holds, each recovered."""
+    traj = ex.leakage_experiment(BENCH, positions_mm=(-80, 0, 80), hold_s=1.5)
+    res = hf.simulate(bench_for(BENCH, {"leak_external_1_mm2": 0.2}), trajectory=traj,
+                      noise=True, seed=5)
+    r = fit(BENCH, [as_recording(res)], ["leak_internal_mm2", "leak_external_1_mm2",
+                                         "valve_leakage_test_l_min"])
+    est = dict(zip(r.names, r.estimate, strict=True))
+    assert est["leak_external_1_mm2"] == pytest.approx(0.2, rel=0.1)
+    assert est["leak_internal_mm2"] < 0.02  # closed: within the absolute tolerance of 0
+    assert est["valve_leakage_test_l_min"] == pytest.approx(1.2, abs=0.1)
+    assert all(r.determined)

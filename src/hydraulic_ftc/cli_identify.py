@@ -95,7 +95,9 @@ def register(app: typer.Typer) -> None:
                               "(default: flow gains, dead volumes, internal leak; "
                               "'none' = friction regression only)"),
         ] = None,
-        window: Annotated[float, typer.Option(help="replay window [s]")] = 1.0,
+        window: Annotated[
+            float, typer.Option(help="replay window [s]; 0: the whole recording at once")
+        ] = 1.0,
         max_evaluations: Annotated[int, typer.Option(help="least-squares budget")] = 200,
     ) -> None:
         """Estimate bench parameters from recordings (app. C friction regression + a
