@@ -189,3 +189,12 @@ def test_which_leakage_needle_is_open_and_the_valve_leakage():
     assert est["leak_internal_mm2"] < 0.02  # closed: within the absolute tolerance of 0
     assert est["valve_leakage_test_l_min"] == pytest.approx(1.2, abs=0.1)
     assert all(r.determined)
+
+
+def test_a_fit_the_model_cannot_explain_determines_nothing(step_recording):
+    """Fitting the test flow gain alone while the volumes, the load valve and the leak of
+    the recording's bench are wrong: the optimum leaves residuals far above the sensor
+    noise, so no estimate is taken (the small interval would be invented precision)."""
+    r = fit(BENCH, [step_recording], ["flow_gain_test"])
+    assert r.misfit and r.rms_scaled_residual > 1.5
+    assert not any(r.determined) and "does not explain" in r.message

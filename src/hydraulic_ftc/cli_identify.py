@@ -99,6 +99,10 @@ def register(app: typer.Typer) -> None:
             float, typer.Option(help="replay window [s]; 0: the whole recording at once")
         ] = 1.0,
         max_evaluations: Annotated[int, typer.Option(help="least-squares budget")] = 200,
+        max_misfit: Annotated[
+            float, typer.Option(help="largest RMS of the noise-scaled residuals at which "
+                                     "estimates are taken (1 = sensor noise only)")
+        ] = 1.5,
     ) -> None:
         """Estimate bench parameters from recordings (app. C friction regression + a
         simulation-error least-squares fit); write a bench file and its report."""
@@ -125,7 +129,8 @@ def register(app: typer.Typer) -> None:
                                       f"known: {', '.join(PARAMETERS)}")
             recs = [read_recording(r, channel_map) for r in recordings]
             with console.status("identifying (first run compiles the kernel) ..."):
-                idn = identify(recs, b, names, window_s=window, max_nfev=max_evaluations)
+                idn = identify(recs, b, names, window_s=window, max_nfev=max_evaluations,
+                               max_misfit=max_misfit)
                 files = write_identification(idn, out, [str(r) for r in recordings])
         except HftcError as e:
             _fail(e)

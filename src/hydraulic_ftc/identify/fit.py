@@ -161,6 +161,7 @@ class FitResult:
     signals: list[str]
     rms_scaled_residual: float
     message: str = ""
+    misfit: bool = False
 
     def table(self) -> list[dict]:
         out = []
@@ -194,7 +195,7 @@ class FitResult:
                 "cost_start": self.cost_start, "cost": self.cost,
                 "n_residuals": self.n_residuals, "nfev": self.nfev,
                 "signals": self.signals, "rms_scaled_residual": self.rms_scaled_residual,
-                "message": self.message}
+                "misfit": self.misfit, "message": self.message}
 
 
 class Problem:
@@ -270,10 +271,20 @@ class Problem:
             self.signals)
 
 
+#: largest RMS of the sigma-scaled residuals at which estimates still count (1 = the
+#: residuals are sensor noise only); above it the model does not explain the recording
+MAX_MISFIT = 1.5
+
+
 def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | None = 1.0,
         signals=("x", "p1", "p2", "p3", "p4"), decimate: int = 2, max_nfev: int = 200,
-        start: dict[str, float] | None = None) -> FitResult:
-    """Least-squares simulation-error fit; see the module docstring."""
+        start: dict[str, float] | None = None, max_misfit: float = MAX_MISFIT) -> FitResult:
+    """Least-squares simulation-error fit; see the module docstring.
+
+    If the RMS scaled residual at the optimum exceeds ``max_misfit`` no estimate counts as
+    determined: small intervals around a fit that does not explain the data (a wrong
+    structure, parameters left out) would be invented precision.
+    """
     prob = Problem(base, recs, names, window_s, signals, decimate)
     x0 = prob.start()
     if start:
@@ -317,9 +328,17 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
         if at_bound and not (p.absolute and sol.x[i] - lo[i] < 1e-6 * (hi[i] - lo[i])):
             ok = False  # stuck at a limit: the data push it outside the physical range
         det.append(ok)
+    msg = sol.message
+    misfit = bool(np.sqrt(s2) > max_misfit)
+    if misfit:
+        det = [False] * len(det)
+        msg = (f"the model does not explain the recordings: RMS scaled residual "
+               f"{np.sqrt(s2):.2f} > {max_misfit:g} (1 = sensor noise); no estimate is "
+               "taken. Fit the parameters the experiment excites together, or check the "
+               "recording and the channel map")
     return FitResult(prob.names, sol.x, ci, corr, det, x0, float(0.5 * r0 @ r0),
                      float(sol.cost), m, prob.nfev, prob.signals, float(np.sqrt(s2)),
-                     sol.message)
+                     msg, misfit)
 
 
 def _covariance(J: np.ndarray, s2: float) -> np.ndarray:

@@ -112,8 +112,8 @@ class Identification:
 
 def identify(recs: list[Recording], base: Bench | None = None,
              names: list[str] | tuple[str, ...] = DEFAULT_FIT, window_s: float = 1.0,
-             decimate: int = 2, max_nfev: int = 200, name: str | None = None
-             ) -> Identification:
+             decimate: int = 2, max_nfev: int = 200, name: str | None = None,
+             max_misfit: float = ft.MAX_MISFIT) -> Identification:
     """Friction by regression on constant-velocity runs (C.1), then the simulation-error
     fit of ``names`` on the recordings that can be replayed, friction held at its
     regressed values. Returns the identified bench (base + determined values)."""
@@ -135,9 +135,11 @@ def identify(recs: list[Recording], base: Bench | None = None,
     result = None
     if names and replayable:
         result = ft.fit(work, replayable, list(names), window_s=window_s, decimate=decimate,
-                        max_nfev=max_nfev)
+                        max_nfev=max_nfev, max_misfit=max_misfit)
+        if result.misfit:
+            notes.append(result.message)
         for n, ok, ci in zip(result.names, result.determined, result.ci95, strict=True):
-            if not ok:
+            if not ok and not result.misfit:
                 notes.append(f"{n}: not determined by these recordings (95 % CI +-{ci:.3g}); "
                              "bench value kept")
         for a, b, r in result.correlated_pairs():
