@@ -99,3 +99,28 @@ def test_controller_built_from_the_identified_bench_tracks_better(identified):
     a = hf.simulate(truth, trajectory="sine", duration=3, noise=False)
     b = hf.simulate(truth, trajectory="sine", duration=3, noise=False, controller_bench=truth)
     np.testing.assert_array_equal(a.data, b.data)
+
+
+def test_verify_a_foreign_csv_at_500_hz_through_a_channel_map(tmp_path):
+    """A CSV logged at 500 Hz in bar / mm / volts, read through a channel map, resampled to
+    the bench's 1 kHz (commands held) and replayed: it matches the model it came from."""
+    res = hf.simulate(BENCH, trajectory="sine", duration=3.0, noise=False)
+    k = slice(None, None, 2)
+    cols = {"Time": res["t"][k], "Pos": 1e3 * res["x_meas"][k],
+            "Ut": 10 * res["u_t_cmd"][k], "Ul": 10 * res["u_l_cmd"][k]}
+    for c in ("p1", "p2", "p3", "p4", "ps", "pt"):
+        cols[c.upper()] = 1e-5 * res[f"{c}_meas"][k]
+    np.savetxt(tmp_path / "log.csv", np.column_stack(list(cols.values())), delimiter=",",
+               header=",".join(cols), comments="", fmt="%.10g")
+    lines = ["[time]", 'channel = "Time"', "[channels.Pos]", 'signal = "x"', 'unit = "mm"',
+             "[channels.Ut]", 'signal = "u_t"', 'unit = "V"', "[channels.Ul]",
+             'signal = "u_l"', 'unit = "V"']
+    for c in ("p1", "p2", "p3", "p4", "ps", "pt"):
+        lines += [f"[channels.{c.upper()}]", f'signal = "{c}"', 'unit = "bar"']
+    (tmp_path / "map.toml").write_text("\n".join(lines) + "\n")
+    _ok("verify", tmp_path / "log.csv", "--channel-map", tmp_path / "map.toml", "--out",
+        tmp_path / "ver")
+    m = json.loads((tmp_path / "ver/verify.json").read_text())
+    assert m["duration_s"] == pytest.approx(3.0, abs=1e-9)
+    assert m["model"]["x"]["nrmse"] < 0.02  # held 2 ms commands vs the original 1 ms
+    assert m["model"]["p1"]["nrmse"] < 0.05

@@ -27,14 +27,15 @@ from hydraulic_ftc.identify import replay as rp
 from hydraulic_ftc.identify.recording import Recording
 
 
-def _scale_fields(section: str, prefix: str) -> Callable[[dict, float], None]:
-    """Multiply every field of ``section`` whose name starts with ``prefix`` (robust to
-    per-chamber fields added later)."""
+def _scale_fields(section: str, *prefixes: str) -> Callable[[dict, float], None]:
+    """Multiply every numeric field of ``section`` whose name starts with one of
+    ``prefixes`` (robust to per-chamber fields added later)."""
 
     def apply(d: dict, f: float) -> None:
-        for k in d[section]:
-            if k.startswith(prefix):
-                d[section][k] = d[section][k] * f
+        for k, v in d[section].items():
+            if k.startswith(prefixes) and isinstance(v, (int, float)) and \
+                    not isinstance(v, bool):
+                d[section][k] = v * f
 
     return apply
 
@@ -89,10 +90,10 @@ PARAMETERS: dict[str, Parameter] = {p.name: p for p in [
               lambda b: b.load_valve.natural_frequency_rad_s, tol=0.2, typical=377.0),
     Parameter("dead_volume_test", "factor", "-", 0.2, 5.0,
               "test cylinder hose + dead volumes (5.6)-(5.7), x both chambers",
-              _scale_fields("test_cylinder", "dead_volume"), tol=0.15),
+              _scale_fields("test_cylinder", "dead_volume", "hose_volume"), tol=0.15),
     Parameter("dead_volume_load", "factor", "-", 0.2, 5.0,
               "load cylinder hose + dead volumes, x both chambers",
-              _scale_fields("load_cylinder", "dead_volume"), tol=0.15),
+              _scale_fields("load_cylinder", "dead_volume", "hose_volume"), tol=0.15),
     Parameter("bulk_modulus_bar", "value", "bar", 1000.0, 20000.0,
               "pure-oil bulk modulus beta_F (5.12)",
               _set("fluid", "bulk_modulus_bar"), lambda b: b.fluid.bulk_modulus_bar,

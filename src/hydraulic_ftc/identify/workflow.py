@@ -185,7 +185,7 @@ def write_identification(idn: Identification, out: str | Path, sources: list[str
     header = ("# Bench identified by `hftc identify` from:\n"
               + "".join(f"#   {s}\n" for s in sources)
               + f"# base bench: {idn.base.name}; report: {out.stem}.identification.md\n")
-    data = idn.bench.model_dump(mode="json")
+    data = _drop_none(idn.bench.model_dump(mode="json"))  # TOML has no null
     text = header + tomli_w.dumps(data)
     tmpd = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
     try:
@@ -267,6 +267,14 @@ def identification_md(idn: Identification, sources: list[str]) -> str:
 
 
 # --- small file helpers ---------------------------------------------------------------------
+
+def _drop_none(d):
+    if isinstance(d, dict):
+        return {k: _drop_none(v) for k, v in d.items() if v is not None}
+    if isinstance(d, list):
+        return [_drop_none(v) for v in d]
+    return d
+
 
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
