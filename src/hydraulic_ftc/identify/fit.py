@@ -239,7 +239,12 @@ class Problem:
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         self.nfev += 1
-        bench, neg = self.bench(theta)
+        try:
+            bench, neg = self.bench(theta)
+        except ConfigError:
+            if self.nfev <= 1:
+                raise
+            return np.full(self.n_res, 1e3)  # a trial bench its validation refuses
         parts = []
         for i, w in enumerate(self.windows):
             try:
@@ -248,8 +253,10 @@ class Problem:
                 if not self._checked:
                     self._check_fast_path(bench, w, neg, self._prep0[i])
                 res = rp.replay_window(bench, w, neg, self._prep0[i])
-            except SimulationError:
-                return np.full(self.n_res, 1e3)
+            except (SimulationError, ConfigError):
+                if self.nfev <= 1:  # at the start: a real problem of the inputs
+                    raise
+                return np.full(self.n_res, 1e3)  # a trial point the model cannot run
             for s in self.signals:
                 col = rp.COMPARED[s]
                 parts.append(((res[col] - w.rec[s]) / self.sigma[s])[::self.decimate])
@@ -259,8 +266,8 @@ class Problem:
         """The re-used problem must equal a fresh :func:`sim.simulate.prepare` (once)."""
         a = rp.prepare_replay(bench, w, neg)
         b = rp.reprepare(prep0, bench, w, neg)
-        for f in ("p", "sched", "sp", "u_profile", "s0", "lag0", "noise", "ref", "cp"):
-            if not np.array_equal(getattr(a, f), getattr(b, f)):
+        for f in ("p", "sched", "sp", "u_profile", "s0", "lag0", "noise", "ref", "cp", "u0"):
+            if hasattr(a, f) and not np.array_equal(getattr(a, f), getattr(b, f)):
                 raise SimulationError(f"internal: replay fast path differs in {f!r}")
         if a.n_sub != b.n_sub:
             raise SimulationError("internal: replay fast path differs in n_sub")

@@ -259,6 +259,8 @@ def _start_from_measured(prep, w: Prepared, neg_flow_ratio: float) -> None:
     s0[ix.XV_T], s0[ix.XV_L] = up
     s0[ix.XVD_T] = s0[ix.XVD_L] = 0.0
     lag_init(prep.lag0, s0, prep.sched[0])
+    if hasattr(prep, "u0"):  # a simulator whose delay line can start filled: the command
+        prep.u0 = up.copy()  # applied before the window, not zero, for its first sample
 
 
 def replay(bench: Bench, rec: Recording, window_s: float | None = None,
