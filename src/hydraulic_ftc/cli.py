@@ -528,6 +528,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_robustness import register as register_robustness  # noqa: I001
 
     register_robustness(app)
+    from hydraulic_ftc.cli_identify import register as register_identify  # noqa: I001
+
+    register_identify(app)
 
 
 _register_subcommands()
