@@ -154,3 +154,46 @@ def test_dask_local_cluster_gives_the_in_process_results(tmp_path):
     dask = rb.run_study(st, p2, [], workers=1)
     assert _strip(dask) == _strip(serial)
     assert len(rb.read_results(p2)) == 2
+
+
+# -- CLI ----------------------------------------------------------------------------------------
+
+
+def test_cli_refuses_bad_input_with_exit_2(tmp_path):
+    from typer.testing import CliRunner
+
+    from hydraulic_ftc.cli import app
+
+    run = CliRunner().invoke
+    r = run(app, ["robustness", "--study", "no_such_study", "--out", str(tmp_path / "a")])
+    assert r.exit_code == 2 and "not found" in r.output
+    r = run(app, ["robustness", "--study", "sensitivity_d4", "--runs", "5",
+                  "--out", str(tmp_path / "b")])
+    assert r.exit_code == 2 and "one at a time" in r.output
+    r = run(app, ["robustness", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2",
+                  "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "--workers" in r.output
+    r = run(app, ["robustness", "--scenarios", "nominal,bogus", "--out", str(tmp_path / "d")])
+    assert r.exit_code == 2 and "scenarios" in r.output
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "mine.txt").write_text("x")
+    r = run(app, ["robustness", "--out", str(other)])
+    assert r.exit_code == 2 and (other / "mine.txt").read_text() == "x"
+    assert sorted(p.name for p in other.iterdir()) == ["mine.txt"]
+
+
+def test_cli_small_study_in_process(tmp_path):
+    from typer.testing import CliRunner
+
+    from hydraulic_ftc.cli import app
+
+    out = tmp_path / "rb"
+    args = ["robustness", "--runs", "1", "--duration", "2.5", "--scenarios", "nominal",
+            "--workers", "0", "--out", str(out)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert len(rb.read_results(out / rb.RESULTS_NAME)) == 2
+    assert "Per fault" in (out / "report.md").read_text()
+    r = CliRunner().invoke(app, args)  # again: everything done, nothing re-run
+    assert r.exit_code == 0 and "2 of 2 runs already" in r.output

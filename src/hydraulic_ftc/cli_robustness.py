@@ -34,9 +34,9 @@ def register(app: typer.Typer) -> None:
         scenarios: Annotated[str | None, typer.Option(
             help="comma-separated fault scenarios (default: the study's)")] = None,
         seeds: Annotated[int | None, typer.Option(help="noise seeds per draw")] = None,
-        workers: Annotated[int, typer.Option(
-            help="local Dask workers (LocalCluster, one process each); 0 = in this process, "
-                 "no Dask")] = 2,
+        workers: Annotated[int | None, typer.Option(
+            help="local Dask workers (LocalCluster, one process each; default 2); 0 = in "
+                 "this process, no Dask")] = None,
         scheduler: Annotated[str | None, typer.Option(
             help="address of an existing Dask scheduler (tcp://host:8786) instead of a "
                  "LocalCluster")] = None,
@@ -80,11 +80,12 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
     console, err = Console(), Console(stderr=True)
     folder = None
     try:
-        if workers < 0:
-            raise ConfigError(f"--workers must be >= 0, got {workers}")
-        if scheduler is not None and workers not in (0, 2):
+        if scheduler is not None and workers is not None:
             raise ConfigError("--workers applies to the local cluster; with --scheduler the "
                               "cluster's own workers run the study (leave --workers out)")
+        workers = 2 if workers is None else workers
+        if workers < 0:
+            raise ConfigError(f"--workers must be >= 0, got {workers}")
         st = rb.load_study(study_name)
         upd = {}
         if runs is not None:
