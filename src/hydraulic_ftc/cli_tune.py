@@ -1,4 +1,4 @@
-"""``hftc tune gains | estimator | sensitivity``: GA tuning of the IARC (ch. 8, app. D).
+"""``hftc tune gains | robust | estimator | sensitivity``: GA tuning of the IARC (ch. 8, app. D).
 
 Thin: parse, build the problem (:mod:`hydraulic_ftc.tuning.problems`), pick the evaluator
 backend (local processes, serial, or a Dask scheduler), call
@@ -166,6 +166,39 @@ def register(app: typer.Typer) -> None:
         problem = GainProblem(ranges=ranges, bounds=bounds, free_eps=not eps_fixed,
                               eps2=eps2, eps3=eps3, estimator=estimator, noise=noise,
                               duration=duration, cost=cost)
+        _run(problem, generations, population, seed, workers, scheduler, out, resume)
+
+    @tune_app.command("robust")
+    def robust(
+        generations: Annotated[int, GENERATIONS] = 10,
+        population: Annotated[int | None, POPULATION] = None,
+        seed: Annotated[int, SEED] = 0,
+        workers: Annotated[int | None, WORKERS] = None,
+        scheduler: Annotated[str | None, SCHEDULER] = None,
+        out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_robust",
+        resume: Annotated[Path | None, RESUME] = None,
+        duration: Annotated[float | None, DURATION] = None,
+        ranges: Annotated[str, typer.Option(
+            help="parameter ranges (table 8.1 row) or TOML")] = "table_9_1",
+        bounds: Annotated[str, typer.Option(
+            help="decision bounds: wide | table_8_2 | table_d_2")] = "wide",
+        estimator: Annotated[str, typer.Option(
+            help="estimator preset in the loop")] = "cutoff_4hz",
+        quantile: Annotated[float | None, typer.Option(
+            help="cost = this quantile of the per-condition RMS errors (default: the "
+                 "maximum)")] = None,
+        initial: Annotated[str, typer.Option(
+            help="comma-separated gain presets put into the initial population")] = (
+            "tuned,ga"),
+    ) -> None:
+        """Robust gains: worst-case RMS position error over both load modes and plant
+        mismatch corners (flow gain +-15 %, volumes +-30 %, beta +-30 %, +1 ms delay),
+        noise seeds the campaign does not use (docs/tuning.md)."""
+        from hydraulic_ftc.tuning.problems import RobustGainProblem
+
+        init = tuple(s.strip() for s in initial.split(",") if s.strip())
+        problem = RobustGainProblem(ranges=ranges, bounds=bounds, estimator=estimator,
+                                    duration=duration, quantile=quantile, initial=init)
         _run(problem, generations, population, seed, workers, scheduler, out, resume)
 
     @tune_app.command("estimator")

@@ -235,7 +235,18 @@ def _algorithm(problem, opt: GaOptions):
     from hydraulic_ftc.tuning.problems import matlab_population
 
     pop = opt.population or matlab_population(len(problem.variables()))
-    alg = GA(pop_size=pop, sampling=FloatRandomSampling(),
+    sampling = FloatRandomSampling()
+    seeds = problem.initial_x() if hasattr(problem, "initial_x") else None
+    if seeds is not None and len(seeds):
+        # given starting points (e.g. shipped presets) plus seeded uniform random points
+        vs = problem.variables()
+        lo = np.array([v.low for v in vs])
+        hi = np.array([v.high for v in vs])
+        rng = np.random.default_rng(opt.seed)
+        n_rand = max(pop - len(seeds), 0)
+        sampling = np.vstack([np.asarray(seeds, dtype=float)[:pop],
+                              lo + rng.random((n_rand, len(vs))) * (hi - lo)])
+    alg = GA(pop_size=pop, sampling=sampling,
              crossover=SBX(prob=opt.crossover_prob, eta=opt.crossover_eta),
              mutation=PM(eta=opt.mutation_eta), eliminate_duplicates=True)
     # termination is handled here (generation counter in the checkpoint), not by pymoo

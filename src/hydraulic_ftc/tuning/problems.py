@@ -659,7 +659,7 @@ def _cached_load(loader, path: str):
 def make_problem(kind: str, **kw):
     """A problem by kind name: ``gains``, ``estimator`` or ``analytic``."""
     classes = {"gains": GainProblem, "estimator": EstimatorProblem,
-               "analytic": AnalyticProblem}
+               "analytic": AnalyticProblem, "robust": RobustGainProblem}
     if kind not in classes:
         raise ConfigError(f"unknown problem {kind!r}; known: {', '.join(classes)}")
     try:
@@ -677,6 +677,9 @@ __all__ = [
     "GAIN_BOUNDS",
     "GainProblem",
     "HftcError",
+    "ROBUST_CONDITIONS",
+    "RobustCondition",
+    "RobustGainProblem",
     "Variable",
     "make_problem",
     "matlab_population",
@@ -685,3 +688,219 @@ __all__ = [
     "truncated_trajectory",
     "weighted_parameter_error",
 ]
+
+
+# ------------------------------------------------------------------------------------------
+# robust gain tuning (issue 10 item 2): worst case over plant conditions
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobustCondition:
+    """One plant condition of the robust problem: load mode, mismatch, noise seed.
+
+    ``mismatch`` is a tuple of (field, value) pairs of
+    :class:`hydraulic_ftc.config.scenario.Mismatch` (the plant relative to the controller's
+    bench, which stays the nominal AAU bench); ``seed`` the sensor-noise seed (never one of
+    the campaign's scenario seeds 1-12).
+    """
+
+    name: str
+    load_mode: str
+    seed: int
+    mismatch: tuple[tuple[str, float], ...] = ()
+
+
+# the corners of issue 10 item 2: flow gain +-15 %, volumes +-30 %, beta +-30 %, +1 ms.
+# "soft": volumes x1.3, beta x0.7 (the lowest hydraulic natural frequency, sqrt(beta/V)
+# x0.73); with the flow gain x1.15 it is the stability corner (highest loop gain at the
+# lowest hydraulic frequency), with x0.85 the tracking corner (least valve authority).
+# "stiff": volumes x0.7, beta x1.3, flow gain x1.15: the highest-bandwidth plant.
+_SOFT_FAST = (("test_valve_flow_gain_factor", 1.15), ("test_dead_volumes_factor", 1.3),
+              ("bulk_modulus_factor", 0.7), ("extra_delay_samples", 1))
+_SOFT_SLOW = (("test_valve_flow_gain_factor", 0.85), ("test_dead_volumes_factor", 1.3),
+              ("bulk_modulus_factor", 0.7), ("extra_delay_samples", 1))
+_STIFF_FAST = (("test_valve_flow_gain_factor", 1.15), ("test_dead_volumes_factor", 0.7),
+               ("bulk_modulus_factor", 1.3), ("extra_delay_samples", 1))
+# noise seeds 101-108: the campaign's scenarios use seeds 1-12 (scenario files), so the
+# tuning never sees the campaign's noise
+ROBUST_CONDITIONS: tuple[RobustCondition, ...] = (
+    RobustCondition("emulated nominal", "force_controller", 101),
+    RobustCondition("ideal nominal", "ideal", 102),
+    RobustCondition("emulated soft/fast +1 ms", "force_controller", 103, _SOFT_FAST),
+    RobustCondition("ideal soft/fast +1 ms", "ideal", 104, _SOFT_FAST),
+    RobustCondition("emulated soft/slow +1 ms", "force_controller", 105, _SOFT_SLOW),
+    RobustCondition("ideal soft/slow +1 ms", "ideal", 106, _SOFT_SLOW),
+    RobustCondition("emulated stiff/fast +1 ms", "force_controller", 107, _STIFF_FAST),
+    RobustCondition("ideal stiff/fast +1 ms", "ideal", 108, _STIFF_FAST),
+)
+
+
+@dataclass
+class _RobustContext:
+    prep: Any  # prepared run on the PLANT bench (mismatch applied)
+    scenario: Any
+    cbench: Any  # the controller's (nominal) bench
+    cp_plant: Any  # plant_params of the controller's bench (the controller's model)
+
+
+@functools.lru_cache(maxsize=32)
+def _robust_context(scenario: str, trajectory: str, duration: float | None, noise: bool,
+                    cond: RobustCondition, u_abort: float) -> _RobustContext:
+    """Prepared run of one condition (built once per worker and condition)."""
+    from hydraulic_ftc import trajectories as tr
+    from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+    from hydraulic_ftc.config import load_bench, plant_params
+    from hydraulic_ftc.config.loader import validate_dict
+    from hydraulic_ftc.config.scenario import Mismatch, load_scenario
+    from hydraulic_ftc.sim.simulate import prepare
+
+    cbench = load_bench()
+    sc = load_scenario(scenario)
+    upd: dict[str, Any] = {"load_mode": cond.load_mode, "seed": int(cond.seed)}
+    if cond.mismatch:
+        upd["mismatch"] = validate_dict(Mismatch, dict(cond.mismatch),
+                                        source=f"robust condition {cond.name!r}: mismatch")
+    sc = sc.model_copy(update=upd)
+    dt = 1.0 / cbench.sensors.sample_rate_hz
+    default = float(tr.make(trajectory, dt=dt).duration)
+    traj = truncated_trajectory(trajectory, duration, default, dt)
+    # seed 0 would mean "the scenario's"; the condition's seed is set in the scenario too
+    prep = prepare(cbench, traj, None, "iarc", noise, int(cond.seed), None, scenario=sc,
+                   iarc=iarc_options(CampaignOptions()), u_abort=u_abort)
+    return _RobustContext(prep=prep, scenario=sc, cbench=cbench,
+                          cp_plant=plant_params(cbench))
+
+
+def _run_robust(ctx: _RobustContext, iarc, record_every: int):
+    """As :func:`_run`, but the controller arrays come from the controller's bench."""
+    from hydraulic_ftc.sim.simulate import iarc_arrays, run_prepared
+
+    prep = ctx.prep
+    opt = iarc
+    if opt.initial is None:
+        opt = dataclasses.replace(opt, initial=ctx.scenario.initial_estimates)
+    cp, cs = iarc_arrays(ctx.cbench, ctx.cp_plant, prep.dt, opt)
+    run = dataclasses.replace(prep, cp=cp, cs=cs)
+    n = prep.ref.shape[0]
+    try:
+        res = run_prepared(run, record_every=record_every, allow_abort=True)
+    except SimulationError:
+        return None, "non-finite", 0.0
+    return res, res.meta["status"], res.meta["samples_done"] / n
+
+
+@dataclass(frozen=True)
+class RobustGainProblem(GainProblem):
+    """Gain tuning on the worst case over plant conditions (issue 10 item 2).
+
+    Same decision variables and gains <-> vector mapping as :class:`GainProblem` (default
+    bounds ``wide``, eps free, so the ``tuned`` and ``ga`` presets lie inside). The cost of
+    a gain set is the maximum (``quantile`` None) or the ``quantile`` of the RMS position
+    error [m] over ``conditions`` (:data:`ROBUST_CONDITIONS`: both load modes, nominal and
+    three mismatch corners each), each run on the optimisation trajectory with sensor
+    noise from a seed the campaign does not use. The controller always keeps the nominal
+    bench; the plant differs (scenario ``mismatch``). A stopped run makes the whole cost
+    the penalty (the other conditions are not run). ``initial`` names gain presets put
+    into the GA's initial population.
+    """
+
+    bounds: str = "wide"
+    noise: bool = True
+    cost: str = "position"
+    conditions: tuple[RobustCondition, ...] = ROBUST_CONDITIONS
+    quantile: float | None = None
+    initial: tuple[str, ...] = ("tuned", "ga")
+
+    kind = "gains"
+
+    @property
+    def cost_name(self) -> str:
+        q = "max" if self.quantile is None else f"{100 * self.quantile:g} % quantile"
+        return f"{q} over {len(self.conditions)} conditions of the RMS position error"
+
+    @property
+    def cost_unit(self) -> str:
+        return "m"
+
+    def validate(self) -> None:
+        if self.cost != "position":
+            raise ConfigError("robust gain problem: cost must be 'position'")
+        if not self.conditions:
+            raise ConfigError("robust gain problem: conditions must not be empty")
+        if self.quantile is not None and not (0.0 < self.quantile <= 1.0):
+            raise ConfigError(f"quantile must be in (0, 1], got {self.quantile}")
+        for c in self.conditions:
+            if c.seed in range(0, 13):
+                raise ConfigError(f"condition {c.name!r}: seed {c.seed} is 0 or one of the "
+                                  "campaign's scenario seeds (1-12); use another")
+        super().validate()
+        for c in self.conditions:
+            _robust_context(self.scenario, self.trajectory, self.duration, self.noise, c,
+                            self.u_abort)
+
+    def initial_x(self) -> np.ndarray:
+        """Normalised vectors of the ``initial`` presets, clipped into the bounds."""
+        from hydraulic_ftc.config.iarc import load_gains
+
+        if not self.initial:
+            return np.zeros((0, len(self.variables())))
+        lo = np.array([v.low for v in self.variables()])
+        hi = np.array([v.high for v in self.variables()])
+        return np.array([np.clip(self.x_from(load_gains(g)), lo, hi) for g in self.initial])
+
+    def evaluate_conditions(self, gains) -> list[dict]:
+        """Metrics of ``gains`` in every condition (all run; for reports)."""
+        return [self._one(gains, c) for c in self.conditions]
+
+    def _one(self, gains, cond: RobustCondition) -> dict:
+        ctx = _robust_context(self.scenario, self.trajectory, self.duration, self.noise,
+                              cond, self.u_abort)
+        res, status, done = _run_robust(ctx, self.iarc_options(gains), self.record_every)
+        out = {"condition": cond.name, "status": status, "fraction_done": done}
+        if status != "ok":
+            out["cost"] = penalty_cost(self.penalty, status, done)
+            return out
+        e = res["x_ref"] - res["x"]
+        out.update({
+            "cost": float(np.sqrt(np.mean(e * e))),
+            "rms_position_error_mm": 1e3 * float(np.sqrt(np.mean(e * e))),
+            "max_position_error_mm": 1e3 * float(np.max(np.abs(e))),
+            "max_abs_valve_command": float(np.max(np.abs(res["u_t_cmd"]))),
+        })
+        return out
+
+    def evaluate(self, x_or_settings) -> dict:
+        t0 = time.perf_counter()
+        gains = (x_or_settings if not isinstance(x_or_settings, (np.ndarray, list, tuple))
+                 else self.settings_from(x_or_settings))
+        per = []
+        status = "ok"
+        for c in self.conditions:
+            r = self._one(gains, c)
+            per.append(r)
+            if r["status"] != "ok":
+                status = r["status"]
+                break
+        costs = np.array([r["cost"] for r in per])
+        if status != "ok":
+            cost = float(np.max(costs))
+        elif self.quantile is None:
+            cost = float(np.max(costs))
+        else:
+            cost = float(np.quantile(costs, self.quantile))
+        worst = per[int(np.argmax(costs))]
+        out = {"cost": cost, "status": status,
+               "fraction_done": float(np.mean([r["fraction_done"] for r in per])),
+               "worst_condition": worst["condition"],
+               "rms_position_error_mm": 1e3 * cost if status == "ok" else None,
+               "per_condition_rms_mm": {r["condition"]: r.get("rms_position_error_mm")
+                                        for r in per},
+               "wall_s": time.perf_counter() - t0}
+        return out
+
+    def describe(self) -> dict:
+        d = super().describe()
+        d["conditions"] = [dataclasses.asdict(c) for c in self.conditions]
+        d["kind"] = "robust gains"
+        return d
