@@ -30,12 +30,12 @@ PRESET_RULE = ("a name is a shipped preset; a path needs a suffix or a folder se
 # options shared by `simulate` and `campaign` (None: the default preset, so that an option
 # given with the baseline controller can be told apart and refused)
 GainsOpt = Annotated[str | None, typer.Option(
-    help=f"IARC gains preset or TOML (default ga; {PRESET_RULE})")]
+    help=f"IARC gains preset or TOML (default robust; {PRESET_RULE})")]
 EstimatorOpt = Annotated[str | None, typer.Option(
     help="estimator preset or TOML (default cutoff_4hz)")]
 RangesOpt = Annotated[str | None, typer.Option(
     help="parameter-range preset or TOML (default table_9_1)")]
-IARC_DEFAULTS = {"gains": "ga", "estimator": "cutoff_4hz", "ranges": "table_9_1"}
+IARC_DEFAULTS = {"gains": "robust", "estimator": "cutoff_4hz", "ranges": "table_9_1"}
 PlantBenchOpt = Annotated[Path | None, typer.Option(
     help="bench TOML of the PLANT; the controller keeps its model from --bench (default: "
          "the plant is the controller's bench)")]

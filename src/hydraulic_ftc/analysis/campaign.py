@@ -62,7 +62,7 @@ CONVERGE_HOLD_S = 2.0
 
 @dataclass
 class CampaignOptions:
-    gains: str = "ga"
+    gains: str = "robust"  # issue 10: robust GA, both load modes (docs/tuning.md)
     estimator: str | None = "cutoff_4hz"  # None: the table 8.3 preset
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)

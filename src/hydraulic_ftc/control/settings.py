@@ -32,7 +32,7 @@ class IarcOptions:
         return force.PRESET_C2D[self.force_preset]
 
 
-def iarc_options(gains="ga", ranges="table_9_1", estimator: str | None = "cutoff_4hz",
+def iarc_options(gains="robust", ranges="table_9_1", estimator: str | None = "cutoff_4hz",
                  force_controller: str = "thesis", input_filter_hz: float = 15.0,
                  pressure_filter_hz: float | None = None,
                  initial: InitialEstimates | None = None) -> IarcOptions:
