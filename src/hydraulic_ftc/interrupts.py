@@ -105,7 +105,8 @@ def terminate_pool(ex) -> None:
         try:
             from concurrent.futures import process as _cfp
 
-            if not t.is_alive():
-                _cfp._threads_wakeups.pop(t, None)
+            # forget it even if it is still winding down (a loaded machine): the exit hook
+            # would otherwise wake it through a pipe the shutdown may already have closed
+            _cfp._threads_wakeups.pop(t, None)
         except Exception:  # noqa: BLE001
             pass
