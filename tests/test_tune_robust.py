@@ -85,3 +85,16 @@ def test_initial_population_holds_the_presets():
     lo = np.array([v.low for v in p.variables()])
     hi = np.array([v.high for v in p.variables()])
     assert np.all(X >= lo) and np.all(X <= hi)
+
+
+def test_cli_bad_quantile_exits_2_and_writes_nothing(tmp_path):
+    from typer.testing import CliRunner
+
+    from hydraulic_ftc.cli import app
+
+    out = tmp_path / "r"
+    res = CliRunner().invoke(app, ["tune", "robust", "--quantile", "2", "--out", str(out),
+                                   "--workers", "1"])
+    assert res.exit_code == 2
+    assert "quantile" in res.output
+    assert not out.exists()
