@@ -138,7 +138,7 @@ class Study(BaseModel):
     trajectory: str | None = None  # None: each scenario's own
     duration_s: float | None = Field(default=None, gt=0)  # None: each scenario's own
     load_mode: Literal["force_controller", "ideal"] | None = None
-    gains: str = "ga"
+    gains: str = "robust"  # the campaign default (issue 10 item 2)
     estimator: str = "cutoff_4hz"
     ranges: str = "table_9_1"
     parameters: dict[str, Distribution] = Field(default_factory=dict)
