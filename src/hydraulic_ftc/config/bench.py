@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hydraulic_ftc.config.io import IoMap
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -145,3 +147,4 @@ class Bench(_Strict):
     leakage: Leakage
     sensors: Sensors
     simulation: Simulation
+    io: IoMap = IoMap()  # channel map of the real-time runtime (config/io.py)
