@@ -1,0 +1,111 @@
+"""The runtime's one door to the controller (replace this module after the controller-API merge).
+
+Today's controller is :func:`hydraulic_ftc.control.iarc_controller.iarc_step` called through
+:func:`hydraulic_ftc.control.dispatch.controller_step`, with the flat (cp, cs) arrays the
+simulator builds in :func:`hydraulic_ftc.sim.simulate.prepare`; the reference and the
+controller schedule (emulated mass / friction) are its precomputed arrays. This module only
+collects those pieces (no control maths here) so the loop calls::
+
+    step(ctrl_id, cp, cs, y, r, u_profile_k, csched_k, dt, u, diag)
+
+exactly as the kernel does. ``STATE_LAYOUT`` names the parts of ``cs`` that are recorded (the
+new API generates such a table from its declarative state layout).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hydraulic_ftc.control import iarc_controller as ic
+from hydraulic_ftc.control.dispatch import CTRL_IARC, controller_step
+
+step = controller_step  # compiled; the loop calls this and nothing else of control/
+
+# (name, offset in cs, size, unit) of the recorded controller state
+STATE_LAYOUT = (
+    ("in_filter", ic.S_IN, 6, "-"),  # x, v, p1, p2, ps, pt low-pass states
+    ("ref_filter", ic.S_REFF, 4, "-"),
+    ("theta_hat", ic.S_THETA, 7, "SI"),
+    ("dtheta_hat", ic.S_DTHETA, 7, "SI/s"),
+    ("u_prev", ic.S_UPREV, 2, "-"),
+    ("force_ctrl", ic.S_LOADZ, ic.N_LOAD - 1, "-"),
+    ("initialised", ic.S_INIT, 1, "-"),
+)
+
+
+def state_columns() -> list[tuple[str, int, str]]:
+    """(column name, index in cs, unit) for every recorded state value."""
+    out = []
+    for name, off, size, unit in STATE_LAYOUT:
+        for i in range(size):
+            out.append((f"cs_{name}_{i}" if size > 1 else f"cs_{name}", off + i, unit))
+    return out
+
+
+DIAG_COLUMNS = tuple(ic.DIAG_NAMES)  # (name, unit) of the controller's diagnostics
+
+
+@dataclass
+class RigController:
+    """What the loop needs of one controller configuration (arrays, SI)."""
+
+    ctrl_id: int
+    cp: np.ndarray
+    cs0: np.ndarray
+    ref: np.ndarray  # (n, 4) x, v, a, jerk of the trajectory
+    csched: np.ndarray  # (n, N_CSCHED) controller schedule on the same grid
+    dt: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_diag(self) -> int:
+        return ic.N_DIAG
+
+    def fresh_state(self) -> np.ndarray:
+        return self.cs0.copy()
+
+
+@dataclass(frozen=True)
+class ControllerChoice:
+    """The operator's selection (validated by the same loaders as ``hftc simulate``)."""
+
+    scenario: str = "nominal"
+    trajectory: str | None = None  # None: the scenario's
+    duration_s: float | None = None  # None: the scenario's
+    gains: str = "ga"
+    estimator: str = "cutoff_4hz"
+    ranges: str = "table_9_1"
+    load_mode: str | None = None
+    force_controller: str = "thesis"
+
+
+def build(bench, choice: ControllerChoice) -> RigController:
+    """Build the IARC for the runtime from the controller's bench file and the choice."""
+    from hydraulic_ftc import trajectories as tr
+    from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+    from hydraulic_ftc.config.scenario import load_scenario
+    from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.sim.simulate import prepare
+
+    sc = load_scenario(choice.scenario)
+    if choice.load_mode is not None:
+        if choice.load_mode not in ("force_controller", "ideal"):
+            raise ConfigError("load_mode must be force_controller or ideal")
+        sc = sc.model_copy(update={"load_mode": choice.load_mode})
+    traj = choice.trajectory
+    if traj is not None and traj.lower().endswith(".csv"):
+        if choice.duration_s is not None:
+            raise ConfigError("duration cannot be combined with a CSV trajectory")
+        traj = tr.from_csv(traj, dt=1.0 / bench.sensors.sample_rate_hz)
+    opts = iarc_options(CampaignOptions(gains=choice.gains, estimator=choice.estimator,
+                                        ranges=choice.ranges,
+                                        force_controller=choice.force_controller))
+    prep = prepare(bench, traj, choice.duration_s, "iarc", noise=False, scenario=sc, iarc=opts)
+    meta = dict(prep.meta)
+    meta.pop("noise", None)
+    meta.pop("plant_substeps", None)
+    meta["choice"] = choice.__dict__
+    return RigController(ctrl_id=CTRL_IARC, cp=prep.cp, cs0=prep.cs, ref=prep.ref,
+                         csched=prep.csched, dt=prep.dt, meta=meta)
