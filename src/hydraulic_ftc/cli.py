@@ -292,6 +292,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_tune import register as register_tune
 
     register_tune(app)
+    from hydraulic_ftc.cli_rig import register as register_rig
+
+    register_rig(app)
 
 
 _register_subcommands()

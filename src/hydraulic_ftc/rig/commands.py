@@ -142,7 +142,7 @@ class Runtime:
         v = np.array(self.settings.start_stop.safe_command_v, dtype=float)
         for _ in range(3):
             try:
-                self.backend.write(v, False, self.loop.k + 1, 0)
+                self.backend.write(v, 0, self.loop.k + 1, 0)
             except OSError:
                 pass
 

@@ -284,13 +284,24 @@ class UdpBackend:
         import select
 
         end = monotonic_ns() + int(self.timeout_s * 1e9)
-        while monotonic_ns() < end:
+        while monotonic_ns() < end:  # drop the backlog, wait for a valid measurement
             r, _, _ = select.select([self.sock], [], [], 0.05)
             if r:
                 n = self.sock.recv_into(self.rx.raw)
                 if pr.header_ok(n, pr.MEAS_SIZE, pr.KIND_MEAS, self.rx.u16, self.rx.u32):
-                    self.simulated = bool(self.rx.u32[pr.W32_STATUS] & pr.ST_SIMULATED)
-                    return
+                    break
+        else:
+            self._no_bench()
+        while True:  # empty the queue, then wait for the next (fresh) one without taking it
+            try:
+                self.sock.recv_into(self.rx.raw)
+            except (BlockingIOError, InterruptedError):
+                break
+        r, _, _ = select.select([self.sock], [], [], self.timeout_s)
+        if not r:
+            self._no_bench()
+
+    def _no_bench(self):
         raise ConfigError(f"link: no measurement from the bench at {self.bench_addr[0]}:"
                           f"{self.bench_addr[1]} within {self.timeout_s} s (is it running "
                           "and sending to link.listen_port?)")
@@ -460,11 +471,12 @@ class RigLoop:
                      self.late_ring.copy(), self.over_cnt.copy(), self.ctrl.ctrl_id, self.cp,
                      self.ctrl.fresh_state(), ref, cs, self.u_prof, self.dt, self.y.copy(),
                      self.u.copy(), self.diag.copy(), self.volts.copy(), rec, k % 2)
-        accept_meas(0, *(np.zeros(64, dtype=d) for d in ("<u2", "<u4", "<u8")),
-                    np.zeros(16), self.raw.copy(), self.aux.copy(), self.minfo.copy(),
-                    self.mf.copy())
+        b = pr.Buffers(pr.MEAS_SIZE)
+        accept_meas(0, b.u16, b.u32, b.u64, b.f64, self.raw.copy(), self.aux.copy(),
+                    self.minfo.copy(), self.mf.copy())
+        pr.header_ok(0, pr.MEAS_SIZE, pr.KIND_MEAS, b.u16, b.u32)
         tx = pr.Buffers(pr.CMD_SIZE)
-        pr.encode_cmd(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 1, 0, False, 0.0, 0.0)
+        pr.encode_cmd(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 1, 0, 0, 0.0, 0.0)
 
     # ---- commands (any thread) ----
     @property
@@ -615,7 +627,6 @@ class RigLoop:
         if isinstance(self.clock, RealClock):
             self.realtime = request_realtime(tm.cpu, tm.fifo_priority)
         self.warmup()
-        self.backend.wait_first(self.clock)
         rec = self.recorder
         ring = rec.ring
         cap = ring.shape[0]
@@ -630,9 +641,12 @@ class RigLoop:
         self._stop = False
         k = self.k
         late_ns = int(2 * period)
-        t0 = clock.now() + period // 2  # half a period after the measurement that woke us
         try:
             with GcPaused(tm.gil_switch_interval_us * 1e-6):
+                # phase: half a period after the newest measurement (the bench answers then)
+                backend.wait_first(clock)
+                last_arrival = clock.now()
+                t0 = last_arrival + period // 2 - k * period
                 while not self._stop:
                     if max_samples is not None and k >= max_samples:
                         break

@@ -34,7 +34,7 @@ followed by a UTF-8 JSON object (at most 8 kB), e.g. ``{"op": "status"}``,
 A receiver drops any datagram whose size, magic, version or kind is wrong, and any MEAS or
 CMD whose seq is not newer than the last one it accepted.
 
-The hot path does not parse with Python objects: :class:`Buffers` keeps one bytearray per
+The hot path does not parse with Python objects: :class:`Buffers` keeps one byte array per
 datagram with NumPy views of it (u16/u32/u64/i64/f64 words), and the compiled functions below
 read and write those words. :data:`MEAS_DTYPE` / :data:`CMD_DTYPE` state the same layout as
 structured dtypes (tests check both agree); :func:`pack` and :func:`unpack` are for tests and
@@ -104,13 +104,14 @@ class Buffers:
     """A datagram buffer with NumPy views of its 16/32/64-bit words (no per-sample objects)."""
 
     def __init__(self, size: int):
-        self.raw = bytearray(size)
+        size = -(-size // 8) * 8
+        self.raw = np.zeros(size, dtype=np.uint8)  # aligned: one compiled type for all views
         self.mv = memoryview(self.raw)
-        self.u16 = np.frombuffer(self.raw, dtype="<u2")
-        self.u32 = np.frombuffer(self.raw, dtype="<u4")
-        self.u64 = np.frombuffer(self.raw, dtype="<u8")
-        self.i64 = np.frombuffer(self.raw, dtype="<i8")
-        self.f64 = np.frombuffer(self.raw, dtype="<f8")
+        self.u16 = self.raw.view("<u2")
+        self.u32 = self.raw.view("<u4")
+        self.u64 = self.raw.view("<u8")
+        self.i64 = self.raw.view("<i8")
+        self.f64 = self.raw.view("<f8")
 
 
 @njit(cache=True)

@@ -53,7 +53,8 @@ class Timing(_Strict):
     spin_us: float = Field(300.0, ge=0, le=2000, description="busy-wait before each deadline")
     cpu: int | None = Field(None, ge=0, description="pin the loop to this CPU (if allowed)")
     fifo_priority: int | None = Field(
-        None, ge=1, le=99, description="SCHED_FIFO priority (if allowed)")
+        50, ge=1, le=99, description="SCHED_FIFO priority, tried; refused -> SCHED_OTHER, "
+                                     "reported (None: do not try)")
     gil_switch_interval_us: float = Field(200.0, gt=0, description="sys.setswitchinterval")
 
 

@@ -351,6 +351,11 @@ class BenchServer:
         tx = pr.Buffers(pr.MEAS_SIZE)
         self._aux = np.zeros(pr.N_AUX)
         pl = self.plant
+        # compile the codecs for these buffers before the clock starts
+        pr.header_ok(0, pr.CMD_SIZE, pr.KIND_CMD, rx.u16, rx.u32)
+        pr.encode_meas(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 0, 0, 0, 0.0, 0, 0, pl.raw,
+                       self._aux)
+        si_to_raw(pl.y, pl.gain, pl.offset, pl.raw)
         spin = int(self.spin_us * 1e3)
         period = self.period_ns
         with GcPaused():
