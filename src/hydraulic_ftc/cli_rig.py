@@ -161,7 +161,8 @@ def run(
     """Run one trajectory in real time, headless: arm, start (approach), track, stop.
 
     Writes RECORD/recording.tdms, RECORD/recording.parquet and RECORD/summary.json. Exit
-    code 0 when the trajectory completed, 1 when the error latch tripped, 2 on bad input.
+    code 0 when the trajectory completed, 1 when the error latch tripped, 2 on bad input,
+    128 + N after signal N (SIGINT, SIGTERM: the files are complete all the same).
     """
     from rich.console import Console
 
@@ -227,6 +228,11 @@ def run(
         return
     _stop_bench(proc, st)
     _print_summary(doc, record)
+    sig = doc["run"].get("signal")
+    if sig:
+        import signal as _signal
+
+        raise typer.Exit(128 + int(getattr(_signal, sig)))
     if doc["latches"]:
         raise typer.Exit(1)
 

@@ -586,6 +586,8 @@ class RigLoop:
             self.ri[RI_MODE] = FAULT
             self.ri[RI_LATCH] = reason
             self.ri[RI_NLATCH] += 1
+            self.latches.append({"sample": int(self.k), "t_s": self.k * self.dt,
+                                 "reason": ck.REASONS[reason]})
 
     def status(self) -> dict:
         reason = int(self.ri[RI_LATCH])
@@ -652,7 +654,6 @@ class RigLoop:
                         break
                     deadline = t0 + k * period
                     wake = clock.wait(deadline)
-                    mode_before = int(self.ri[RI_MODE])
                     if self._pending:
                         self._run_pending()
                     n_new = backend.read(self.raw, self.aux, self.minfo, self.mf)
@@ -664,6 +665,7 @@ class RigLoop:
                     else:
                         k_row = k % cap
                     lateness = wake - deadline
+                    mode_before = int(self.ri[RI_MODE])
                     enable = rig_step(k, lateness, prev_fl, wake - last_arrival, n_new,
                                       self.raw, self.aux, self.minfo, self.mf, self.rp,
                                       self.ri, self.rf, self.frozen_cnt, self.last_raw,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -429,7 +430,9 @@ def serve(bench: Bench | str | Path | None = None, host: str = "127.0.0.1",
     def _stop(signum, frame):
         srv.running = False
 
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     # compile before the clock starts
     bench_tick(plant.s.copy(), plant.lag.copy(), plant.zv.copy(), np.zeros(ix.N_MEAS), 0.0, 0.0,
                plant.sched, plant.p, plant.sp, plant.vb, plant.va, plant.h, plant.n_sub,
