@@ -44,7 +44,7 @@ class Tamper(SyncBackend):
         self.value = None
         self.silent = False
 
-    def read(self, raw, aux, minfo, mf):
+    def read(self, raw, aux, minfo, mf, newest=True):
         new = super().read(raw, aux, minfo, mf)
         self.n += 1
         if self.from_n is not None and self.n >= self.from_n:

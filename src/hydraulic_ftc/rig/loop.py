@@ -15,8 +15,11 @@ Per sample k (deadline t0 + k * period):
 The loop never branches on the kind of bench: a backend (UDP to the virtual bench or to an
 I/O board, or :class:`SyncBackend` stepping a plant in-process for tests) is one object with
 ``read`` / ``write``. Late samples are not skipped: the loop runs behind, back to back, until it
-has caught up, so every period has its sample and the recording has no gaps; a lateness over
-``limits.late_trip_ms`` or too many finished-late samples in the window trips the latch.
+has caught up, so every period has its sample and the recording has no gaps; while behind it
+takes the queued measurements one per sample (each catch-up sample sees its own period's
+measurement), on time the newest one. A period without a new measurement holds the last
+command (the controller steps only on new data). A lateness over ``limits.late_trip_ms`` or
+too many finished-late samples in the window trips the latch.
 
 Modes: IDLE (0 V, checks off) -> arm -> ARMED (0 V, checks on) -> start -> RUNNING
 (approach to the first point, dwell, trajectory) -> STOPPING (hold, then 0 V) -> ARMED. Any
@@ -60,7 +63,8 @@ N_RI = 10
 # rf (float64 runtime state)
 RF_HOLD = 0  # 4: the reference held while stopping
 RF_R = 4  # 4: the reference of this sample (scratch)
-N_RF = 8
+RF_U = 8  # 2: the last computed commands (held while no new measurement arrives)
+N_RF = 10
 # minfo (int64) / mf (float64): what the backend read
 MI_SEQ = 0
 MI_ECHO = 1
@@ -111,9 +115,14 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
         if (mode == RUNNING and kr == ri[RI_ITRAJ0]
                 and abs(y[ix.Y_POS] - r[0]) > rp[ck.RP_START_TOL]):
             reason = ck.R_START
-        if reason == 0:
+        if reason == 0 and n_new > 0:
             step(ctrl_id, cp, cs, y, r, u_prof, csched[kr], dt, u, diag)
             reason = ck.command_checks(rp, over_cnt, u)
+            rf[RF_U] = u[0]
+            rf[RF_U + 1] = u[1]
+        elif reason == 0:  # no new measurement this period: hold the command
+            u[0] = rf[RF_U]
+            u[1] = rf[RF_U + 1]
     if reason != 0:
         mode = FAULT
         ri[RI_LATCH] = reason
@@ -306,10 +315,11 @@ class UdpBackend:
                           f"{self.bench_addr[1]} within {self.timeout_s} s (is it running "
                           "and sending to link.listen_port?)")
 
-    def read(self, raw, aux, minfo, mf) -> int:
+    def read(self, raw, aux, minfo, mf, newest=True) -> int:
+        """Take the newest measurement (``newest``), or the next queued one (catching up)."""
         n_new = 0
         rx = self.rx
-        while True:
+        while not (n_new and not newest):
             try:
                 n = self.sock.recv_into(rx.raw)
             except (BlockingIOError, InterruptedError):
@@ -370,7 +380,7 @@ class SyncBackend:
     def wait_first(self, clock) -> None:
         return None
 
-    def read(self, raw, aux, minfo, mf) -> int:
+    def read(self, raw, aux, minfo, mf, newest=True) -> int:
         pl = self.plant
         aux[0], aux[1] = pl.s[ix.X_POS], pl.s[ix.X_VEL]
         t = pl.ticks * pl.dt
@@ -643,6 +653,7 @@ class RigLoop:
         self._stop = False
         k = self.k
         late_ns = int(2 * period)
+        half = period // 2
         try:
             with GcPaused(tm.gil_switch_interval_us * 1e-6):
                 # phase: half a period after the newest measurement (the bench answers then)
@@ -656,7 +667,10 @@ class RigLoop:
                     wake = clock.wait(deadline)
                     if self._pending:
                         self._run_pending()
-                    n_new = backend.read(self.raw, self.aux, self.minfo, self.mf)
+                    # on time: the newest measurement; behind: the next one queued, so
+                    # each catch-up sample gets the measurement of its own period
+                    n_new = backend.read(self.raw, self.aux, self.minfo, self.mf,
+                                         wake - deadline < half)
                     if n_new:
                         last_arrival = wake
                     if k - rec.tail[0] >= cap - 1:

@@ -26,7 +26,9 @@ class Limits(_Strict):
 
     command_limit_v: float = Field(10.0, gt=0, description="|computed command| limit [V]")
     command_limit_samples: int = Field(
-        1, ge=1, description="consecutive samples beyond the limit before the latch trips")
+        20, ge=1, description="consecutive samples beyond the limit before the latch trips "
+                              "(the thesis: 1; a VM stall makes the IARC correct hard for a "
+                              "few ms, the valve saturates meanwhile)")
     soft_stroke_mm: tuple[float, float] = Field(
         (-190.0, 190.0), description="measured position must stay inside [mm]")
     pressure_limit_bar: float = Field(230.0, gt=0, description="any measured pressure [bar]")
