@@ -271,11 +271,12 @@ def main() -> None:
     t0 = time.time()
     entry = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
              "machine": machine()}
+    print("watchdog reaction ...", flush=True)
+    entry["watchdog"] = watchdog_reaction()
+    print(json.dumps(entry["watchdog"]), flush=True)
     print("step timing ...", flush=True)
     entry["step"] = step_timing()
     print(json.dumps(entry["step"], indent=1), flush=True)
-    print("watchdog reaction ...", flush=True)
-    entry["watchdog"] = watchdog_reaction()
     print(f"rig run nominal {a.duration} s ...", flush=True)
     entry["nominal"] = rig_run("nominal", a.duration, HERE / "rig" / "nominal", floor=True)
     print(json.dumps(entry["nominal"], indent=1, default=str), flush=True)

@@ -253,7 +253,8 @@ def _print_summary(doc: dict, record: Path) -> None:
     tm = doc["timing_us"]
     t.add_row("lateness p50 / p99 / p99.9 / max \\[us]",
               " / ".join(f"{tm['lateness'][k]:.0f}" for k in ("p50", "p99", "p99.9", "max")))
-    t.add_row("compute p50 / p99 \\[us]", f"{tm['compute']['p50']:.0f} / {tm['compute']['p99']:.0f}")
+    t.add_row("compute p50 / p99 \\[us]",
+              f"{tm['compute']['p50']:.0f} / {tm['compute']['p99']:.0f}")
     t.add_row("finished late", str(tm["finished_late"]))
     t.add_row("samples recorded / gaps",
               f"{doc['samples_recorded']} / {doc['sequence_gaps']}")
@@ -289,7 +290,7 @@ def serve(
     from rich.console import Console
 
     from hydraulic_ftc.config.scenario import load_scenario
-    from hydraulic_ftc.rig.commands import CommandServer
+    from hydraulic_ftc.rig.server import CommandServer
 
     con = Console(stderr=True)
     token = token or os.environ.get("HFTC_RIG_TOKEN")
@@ -363,8 +364,8 @@ def virtual_bench(
 def bench_control(
     op: Annotated[str, typer.Argument(help="status | fault | clear | play | reset_plant | "
                                            "shutdown")],
-    set_: Annotated[list[str] | None, typer.Option("--set", help="fault NAME=VALUE "
-                                                              "(e.g. internal_leak_mm2=1.5)")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="fault NAME=VALUE (e.g. internal_leak_mm2=1.5)")] = None,
     scenario: Annotated[str | None, typer.Option(help="play: scenario name")] = None,
     address: Annotated[str, typer.Option(help="bench HOST:PORT")] = "127.0.0.1:47010",
 ) -> None:

@@ -3,9 +3,10 @@
 A raw channel value (a voltage at the I/O board, or the number an I/O gateway sends) becomes
 an engineering value in SI by ``value = gain * raw + offset``; a valve command in [-1, 1]
 becomes a voltage by ``raw = full_scale_v * u + offset_v``. The defaults describe ±10 V
-inputs: position ±200 mm, velocity ±1 m/s, pressures 0-10 V for 0-250 bar (valid from -0.5 V: noise around 0 bar gauge); valves ±10 V
-(the MOOG D633's command range, app. E.1.1). The virtual bench uses its own bench file's map
-to turn its SI measurements into raw values, the runtime its own to turn them back.
+inputs: position ±200 mm, velocity ±1 m/s, pressures 0-10 V for 0-250 bar (valid from
+-0.5 V: noise around 0 bar gauge); valves ±10 V (the MOOG D633's command range, app. E.1.1).
+The virtual bench uses its own bench file's map to turn its SI measurements into raw
+values, the runtime its own to turn them back.
 """
 
 from __future__ import annotations

@@ -47,8 +47,10 @@ _CMD = [
 _EST = list((n, u, "controller diagnostic") for n, u in DIAG_COLUMNS) + [
     (n, u, "controller state") for n, _, u in state_columns()]
 
-SPEC = ([(n, u, "system", d) for n, u, d in _SYSTEM] + [(n, u, "measurements", d) for n, u, d in _MEAS]
-        + [(n, u, "commands", d) for n, u, d in _CMD] + [(n, u, "estimates", d) for n, u, d in _EST])
+SPEC = ([(n, u, "system", d) for n, u, d in _SYSTEM]
+        + [(n, u, "measurements", d) for n, u, d in _MEAS]
+        + [(n, u, "commands", d) for n, u, d in _CMD]
+        + [(n, u, "estimates", d) for n, u, d in _EST])
 NAMES = tuple(s[0] for s in SPEC)
 COL = {n: i for i, n in enumerate(NAMES)}
 N_COLS = len(NAMES)

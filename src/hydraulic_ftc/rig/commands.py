@@ -4,8 +4,8 @@
 (the command server, the recorder's writer) in other threads. Commands go through
 :meth:`RigLoop.submit`, which executes them between two samples.
 
-The command server (:func:`make_app`, FastAPI + uvicorn) is a small JSON API, the one the
-operator panel (next issue) and scripts use:
+The command server (:mod:`hydraulic_ftc.rig.server`, FastAPI + uvicorn) is a small JSON API,
+the one the operator panel (next issue) and scripts use:
 
 ==========================  ==============================================================
 ``GET  /status``            mode, latch reason, sample, measurements, volts, recording
@@ -26,8 +26,6 @@ server refuses to start without a token, and every request must carry
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
-import json
 import signal
 import threading
 import time
@@ -36,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from hydraulic_ftc.config import Bench, load_bench
-from hydraulic_ftc.errors import ConfigError, HftcError
+from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
@@ -150,133 +148,6 @@ class Runtime:
         self.backend.close()
 
 
-# ---- the command server ------------------------------------------------------------------
-
-
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def make_app(rt: Runtime, token: str | None = None):
-    """FastAPI application of the command interface (see the module docstring)."""
-    import asyncio
-
-    from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
-    from pydantic import BaseModel, ConfigDict
-
-    class Presets(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        scenario: str | None = None
-        gains: str | None = None
-        estimator: str | None = None
-        ranges: str | None = None
-        load_mode: str | None = None
-        force_controller: str | None = None
-
-    class TrajectoryReq(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        trajectory: str
-        duration_s: float | None = None
-
-    def auth(request: Request) -> None:
-        if token is None:
-            return
-        if request.headers.get("authorization", "") != f"Bearer {token}":
-            raise HTTPException(401, "missing or wrong token")
-
-    app = FastAPI(title="hftc rig", version="1", dependencies=[Depends(auth)])
-
-    def call(fn, *a, **kw):
-        try:
-            return fn(*a, **kw)
-        except ConfigError as e:
-            code = 409 if str(e).startswith("not allowed") else 422
-            raise HTTPException(code, str(e)) from None
-        except HftcError as e:
-            raise HTTPException(503, str(e)) from None
-
-    @app.get("/status")
-    def status():
-        return rt.status()
-
-    @app.post("/command/{name}")
-    def command(name: str):
-        return call(rt.command, name)
-
-    @app.get("/presets")
-    def presets():
-        from hydraulic_ftc.config.iarc import PRESET_DIR
-        from hydraulic_ftc.config.scenario import list_scenarios
-        from hydraulic_ftc.trajectories import TRAJECTORY_NAMES
-
-        names = sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
-        return {"scenarios": list_scenarios(), "trajectories": list(TRAJECTORY_NAMES),
-                "gains": [n[6:] for n in names if n.startswith("gains_")],
-                "estimator": [n[10:] for n in names if n.startswith("estimator_")],
-                "ranges": [n[7:] for n in names if n.startswith("ranges_")],
-                "selected": dataclasses.asdict(rt.choice)}
-
-    @app.post("/presets")
-    def select_presets(req: Presets):
-        return call(rt.select, **{k: v for k, v in req.model_dump().items() if v is not None})
-
-    @app.post("/trajectory")
-    def load_trajectory(req: TrajectoryReq):
-        return call(rt.select, trajectory=req.trajectory, duration_s=req.duration_s)
-
-    @app.websocket("/monitor")
-    async def monitor(ws: WebSocket):
-        if token is not None and ws.query_params.get("token") != token:
-            await ws.close(code=1008)
-            return
-        await ws.accept()
-        period = 0.01  # 100 Hz (E.1.1)
-        nxt = time.monotonic()
-        try:
-            while True:
-                await ws.send_text(json.dumps(rt.monitor_frame()))
-                nxt += period
-                await asyncio.sleep(max(0.0, nxt - time.monotonic()))
-        except (WebSocketDisconnect, RuntimeError):
-            return
-
-    return app
-
-
-class CommandServer:
-    """uvicorn serving :func:`make_app` in a background thread (no signal handlers)."""
-
-    def __init__(self, rt: Runtime, host: str = "127.0.0.1", port: int = 8765,
-                 token: str | None = None):
-        if not _is_loopback(host) and not token:
-            raise ConfigError(f"host: binding the command server to {host!r} needs a token "
-                              "(--token or HFTC_RIG_TOKEN); nobody else may move the bench")
-        import uvicorn
-
-        cfg = uvicorn.Config(make_app(rt, token), host=host, port=port, log_level="warning",
-                             lifespan="off")
-        self.server = uvicorn.Server(cfg)
-        self.server.install_signal_handlers = lambda: None  # the loop's thread owns signals
-        self.thread = threading.Thread(target=self.server.run, name="hftc-server", daemon=True)
-
-    def start(self) -> CommandServer:
-        self.thread.start()
-        for _ in range(200):
-            if self.server.started:
-                break
-            time.sleep(0.025)
-        return self
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=5)
-
-
 def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
     """summary.json: tracking errors as ``hftc simulate`` reports them, timing, drops, latches."""
     from hydraulic_ftc.analysis.metrics import tracking_summary
@@ -292,7 +163,7 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
         m = {"t": d["traj_t"][moving], "x_ref": d["x_ref"][moving],
              "x": (d["x"] if have_truth else d["x_meas"])[moving],
              "x_meas": d["x_meas"][moving], "u_t": d["u_t"][moving], "u_l": d["u_l"][moving]}
-        for i, c in enumerate(("p1", "p2", "p3", "p4")):
+        for c in ("p1", "p2", "p3", "p4"):
             m[c] = d[f"{c}_meas"][moving]
         tr = tracking_summary(m)
         tr["position_is_true"] = have_truth

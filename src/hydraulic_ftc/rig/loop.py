@@ -634,7 +634,6 @@ class RigLoop:
     # ---- the loop ----
     def run(self, max_samples: int | None = None, until=None) -> LoopStats:
         """Run until :meth:`stop_loop`, ``max_samples`` or ``until(loop)`` is true."""
-        lim = self.settings.limits
         tm = self.settings.timing
         if isinstance(self.clock, RealClock):
             self.realtime = request_realtime(tm.cpu, tm.fifo_priority)
