@@ -224,8 +224,12 @@ def run(
         if rt is not None:
             rt.close()
         _stop_bench(proc, st)
+        _clean_failed(record)
         _fail(str(e))
         return
+    except BaseException:
+        _stop_bench(proc, st)
+        raise
     _stop_bench(proc, st)
     _print_summary(doc, record)
     sig = doc["run"].get("signal")
@@ -235,6 +239,18 @@ def run(
         raise typer.Exit(128 + int(getattr(_signal, sig)))
     if doc["latches"]:
         raise typer.Exit(1)
+
+
+def _clean_failed(record: Path) -> None:
+    """Bad input before the loop started: remove what this run left (the bench's log)."""
+    if record.is_dir() and not (record / "recording.parquet").exists():
+        log = record / "virtual_bench.log"
+        if log.exists():
+            log.unlink()
+        try:
+            record.rmdir()
+        except OSError:
+            pass
 
 
 def _print_summary(doc: dict, record: Path) -> None:
