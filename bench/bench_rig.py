@@ -266,7 +266,7 @@ def main() -> None:
     ap.add_argument("--floor-out", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.floor is not None:
-        floor_loop(a.floor, a.floor_out, 50, 300.0)
+        floor_loop(a.floor, a.floor_out, 50, 150.0)
         return
     t0 = time.time()
     entry = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),

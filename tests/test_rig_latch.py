@@ -266,3 +266,13 @@ def test_stop_holds_then_zeroes(ctrl):
     assert np.all(d["x_ref"][hold] == d["x_ref"][hold[0]]) and np.all(d["v_ref"][hold] == 0)
     assert np.all(d["enable"][hold] == 1) and np.all(d["enable"][hold[-1] + 1:] == 0)
     assert not loop.latches
+
+
+def test_periods_without_a_measurement_are_not_a_frozen_sensor(ctrl):
+    """Stale periods hold the last values: the lost-datagram check's business, not 'frozen'."""
+    loop, be, rec = make(ctrl, settings(frozen_samples=50, lost_periods_max=200))
+    arm_start(loop)
+    be.silent, be.from_n = True, be.n + 800
+    loop.run(max_samples=loop.k + 900)
+    assert loop.mode == "running"  # 100 silent periods: neither trip yet
+    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_LOST]

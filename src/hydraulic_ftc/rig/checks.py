@@ -73,8 +73,12 @@ PRESSURES = (ix.Y_P1, ix.Y_P2, ix.Y_P3, ix.Y_P4, ix.Y_PS)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def sensor_checks(rp, raw, y, frozen_cnt, last_raw, check_frozen):
-    """Reason code of the first failing sensor check (0: all fine)."""
+def sensor_checks(rp, raw, y, frozen_cnt, last_raw, check_frozen, fresh):
+    """Reason code of the first failing sensor check (0: all fine).
+
+    The frozen counters advance only on a new measurement (``fresh``): a period without a
+    datagram is the lost-datagram check's business, not a frozen sensor.
+    """
     for i in range(ix.N_MEAS):
         if not np.isfinite(raw[i]) or raw[i] < rp[RP_RAW_LO + i] or raw[i] > rp[RP_RAW_HI + i]:
             return 3  # R_SENSOR_RANGE
@@ -86,7 +90,9 @@ def sensor_checks(rp, raw, y, frozen_cnt, last_raw, check_frozen):
     nf = rp[RP_FROZEN_N]
     reason = 0
     for i in range(ix.N_MEAS):
-        if raw[i] == last_raw[i]:
+        if not fresh:
+            pass
+        elif raw[i] == last_raw[i]:
             frozen_cnt[i] += 1
         else:
             frozen_cnt[i] = 0

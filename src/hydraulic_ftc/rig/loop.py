@@ -96,7 +96,7 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
     late_ring[slot] = prev_fl
     active = mode == ARMED or mode == RUNNING or mode == STOPPING
     moving = mode == RUNNING or mode == STOPPING
-    s_reason = ck.sensor_checks(rp, raw, y, frozen_cnt, last_raw, moving)
+    s_reason = ck.sensor_checks(rp, raw, y, frozen_cnt, last_raw, moving, n_new > 0)
     reason = 0
     if active:
         if meas_age_ns > rp[ck.RP_LOST_NS]:

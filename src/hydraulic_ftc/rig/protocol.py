@@ -13,7 +13,8 @@ IEEE-754 float64. Three kinds:
      16   8  i64   t_send_ns: the sender's monotonic clock [ns] at sending
      24   8  u64   echo_seq: seq of the last command the bench applied (0: none yet)
      32   8  f64   plant_time_s: bench time [s] (virtual bench: the plant's own time)
-     40   4  u32   status: bit 0 watchdog (valves forced to 0 V), bit 1 the bench stalled
+     40   4  u32   status: bit 0 valves at 0 V (not enabled, or the watchdog: no command
+                   for N periods), bit 1 the bench stalled
                    before this period, bit 2 simulated bench
      44   4  u32   stalls: number of stalls the bench counted since it started
      48  64  f64×8 raw channel values [V] in the order x, v, p1, p2, p3, p4, ps, pt

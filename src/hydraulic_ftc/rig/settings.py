@@ -52,7 +52,7 @@ class Limits(_Strict):
 
 
 class Timing(_Strict):
-    spin_us: float = Field(300.0, ge=0, le=2000, description="busy-wait before each deadline")
+    spin_us: float = Field(150.0, ge=0, le=2000, description="busy-wait before each deadline")
     cpu: int | None = Field(None, ge=0, description="pin the loop to this CPU (if allowed)")
     fifo_priority: int | None = Field(
         50, ge=1, le=99, description="SCHED_FIFO priority, tried; refused -> SCHED_OTHER, "
