@@ -531,6 +531,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_identify import register as register_identify  # noqa: I001
 
     register_identify(app)
+    from hydraulic_ftc.cli_rig import register as register_rig
+
+    register_rig(app)
 
 
 _register_subcommands()
