@@ -7,9 +7,9 @@ Writes the ``rig`` entry of ``bench/results.json`` (other entries are kept) and 
 
 Measured:
 
-1. the controller step (IARC + estimator + force controller, today's ``iarc_step`` through
-   ``dispatch.controller_step``) and the whole compiled loop step ``rig_step`` (channel map,
-   checks, controller, recording row): per call from Python with ``perf_counter_ns`` over a
+1. the controller step (IARC + estimator + force controller + supervisor: the controller
+   API's ``dispatch.control_step``, warmed up before timing) and the whole compiled loop
+   step ``rig_step`` (channel map, runtime checks, controller + supervisor, recording row): per call from Python with ``perf_counter_ns`` over a
    20 s sine replay (includes numba's dispatch, given separately);
 2. ``hftc rig run --backend virtual`` (the nominal scenario, sine, ``--duration`` s): lateness
    (wake-up - deadline) p50/p99/p99.9/max, compute time, finished-late samples and misses
@@ -107,16 +107,25 @@ def step_timing(seconds: float = 20.0) -> dict:
     y = np.ascontiguousarray(np.column_stack([d[n] for n in ix.MEAS_NAMES])[run])
     r = np.ascontiguousarray(np.column_stack([d[n] for n in ix.REF_NAMES])[run])
     cs_rows = np.ascontiguousarray(np.column_stack([d["m_emu"], d["b_emu"], d["fc_emu"]])[run])
+    from hydraulic_ftc.control import supervisor as sv
+
     cs = ctrl.fresh_state()
+    cw = ctrl.fresh_scratch()
+    ss = sv.make_state(loop.sp)
     u = np.zeros(2)
+    u_app = np.zeros(2)
     diag = np.zeros(ctrl.n_diag)
     up = np.zeros(2)
     t_step = np.zeros(len(run), dtype=np.int64)
     pc = time.perf_counter_ns
+    for k in range(min(3, len(run))):  # warm up (eagerly compiled; touch code and data)
+        step(ctrl.ctrl_id, ctrl.cp, loop.sp, cs.copy(), cw, sv.make_state(loop.sp), y[k],
+             r[k], up, cs_rows[k], ctrl.dt, u, u_app, diag)
     for k in range(len(run)):
         yk, rk, ck = y[k], r[k], cs_rows[k]
         t = pc()
-        step(ctrl.ctrl_id, ctrl.cp, cs, yk, rk, up, ck, ctrl.dt, u, diag)
+        step(ctrl.ctrl_id, ctrl.cp, loop.sp, cs, cw, ss, yk, rk, up, ck, ctrl.dt, u, u_app,
+             diag)
         t_step[k] = pc() - t
     # the whole loop step on the same data (a RUNNING loop state, replayed)
     ring = np.zeros((2, cl.N_COLS))
@@ -129,9 +138,9 @@ def step_timing(seconds: float = 20.0) -> dict:
     ref = r
     t_rig = np.zeros(len(run), dtype=np.int64)
     args = [loop.aux.copy(), loop.minfo.copy(), loop.mf.copy(), rp, ri, loop.rf.copy(),
-            loop.frozen_cnt.copy(), loop.last_raw.copy(), loop.late_ring.copy(),
-            loop.over_cnt.copy(), ctrl.ctrl_id, ctrl.cp, ctrl.fresh_state(), ref, cs_rows, up,
-            ctrl.dt, np.zeros(8), u, diag, np.zeros(2), ring]
+            loop.late_ring.copy(), ctrl.ctrl_id, ctrl.cp, loop.sp, loop.sp_armed,
+            ctrl.fresh_state(), ctrl.fresh_scratch(), sv.make_state(loop.sp), ref, cs_rows, up,
+            ctrl.dt, np.zeros(8), u, u_app, diag, np.zeros(2), ring]
     gain, off = rp[16:24], rp[24:32]
     raws = (y - off) / gain
     for k in range(len(run)):

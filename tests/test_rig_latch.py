@@ -96,7 +96,7 @@ def run_to_fault(loop, limit=8000):
 
 def check_latched(loop, rec, reason):
     assert loop.mode == "fault"
-    assert loop.status()["latch_reason"] == ck.REASONS[reason]
+    assert loop.status()["latch_reason"] == ck.reason_text(reason)
     rec.close()
     d = rec.data()
     k = loop.latches[0]["sample"]
@@ -136,10 +136,14 @@ def test_command_limit(ctrl):
     loop, be, rec = make(ctrl, settings(command_limit_v=0.5, command_limit_samples=3))
     arm_start(loop)
     first = run_to_fault(loop)
-    assert first["reason"] == ck.REASONS[ck.R_COMMAND_LIMIT]
+    assert first["reason"] == ck.reason_text(ck.R_COMMAND_LIMIT)
     d, row = check_latched(loop, rec, ck.R_COMMAND_LIMIT)
+    # the supervisor counts three samples beyond the limit; the third is replaced by the
+    # safe command in the very sample (the recorded command is the supervisor's output)
     over = np.abs(d["u_t_cmd"] * 10) > 0.5
-    assert np.all(over[row - 2:row + 1])  # three samples beyond the limit
+    assert np.all(over[row - 2:row]) and d["u_t_cmd"][row] == 0.0
+    assert first["supervisor"]["reason_name"] == "command_limit"
+    assert first["supervisor"]["channel"] == 0  # the test valve
 
 
 def test_command_nan(ctrl):
@@ -147,17 +151,20 @@ def test_command_nan(ctrl):
     cp[ic.P_KFF] = np.nan  # load valve feed-forward gain -> NaN command
     loop, be, rec = make(dataclasses.replace(ctrl, cp=cp))
     arm_start(loop)
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_COMMAND_NAN]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_COMMAND_NAN)
     check_latched(loop, rec, ck.R_COMMAND_NAN)
 
 
-@pytest.mark.parametrize("value", [np.nan, 11.0])
-def test_sensor_out_of_range_gives_safe_command_in_the_same_sample(ctrl, value):
+@pytest.mark.parametrize(("value", "reason"), [(np.nan, ck.R_SENSOR_NAN),
+                                               (11.0, ck.R_SENSOR_RANGE)])
+def test_sensor_out_of_range_gives_safe_command_in_the_same_sample(ctrl, value, reason):
     loop, be, rec = make(ctrl)
     arm_start(loop)
     be.channel, be.value, be.from_n = ix.Y_P2, value, be.n + 1500
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_SENSOR_RANGE]
-    d, row = check_latched(loop, rec, ck.R_SENSOR_RANGE)
+    first = run_to_fault(loop)
+    assert first["reason"] == ck.reason_text(reason)
+    assert first["supervisor"]["channel"] == ix.Y_P2
+    d, row = check_latched(loop, rec, reason)
     assert d["mode"][row - 1] == 2  # running until the very sample the bad value arrived
     assert not np.isfinite(d["raw_p2"][row]) or d["raw_p2"][row] == 11.0
 
@@ -168,7 +175,7 @@ def test_frozen_sensor(ctrl):
     be.channel, be.from_n = ix.Y_P1, be.n + 1000
     loop.run(max_samples=loop.k + 1)
     be.value = None
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_SENSOR_FROZEN]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_SENSOR_FROZEN)
     d, row = check_latched(loop, rec, ck.R_SENSOR_FROZEN)
     assert np.all(d["raw_p1"][row - 50:row + 1] == d["raw_p1"][row])
 
@@ -176,7 +183,7 @@ def test_frozen_sensor(ctrl):
 def test_soft_stroke_limit(ctrl):
     loop, be, rec = make(ctrl, settings(soft_stroke_mm=(-10.0, 10.0)))  # the sine goes to 35
     arm_start(loop)
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_STROKE]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_STROKE)
     d, row = check_latched(loop, rec, ck.R_STROKE)
     assert abs(d["x_meas"][row]) > 0.010
 
@@ -185,7 +192,7 @@ def test_pressure_limit(ctrl):
     loop, be, rec = make(ctrl, settings(pressure_limit_bar=150.0))  # supply is 180 bar
     loop.run(max_samples=5)
     loop.submit("arm")
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_PRESSURE]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_PRESSURE)
     check_latched(loop, rec, ck.R_PRESSURE)
 
 
@@ -193,7 +200,7 @@ def test_one_very_late_iteration(ctrl):
     clock = LateClock(at=2000, late_ns=150_000_000)  # 150 ms > late_trip_ms = 100
     loop, be, rec = make(ctrl, clock=clock)
     arm_start(loop)
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_LATE]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_LATE)
     d, row = check_latched(loop, rec, ck.R_LATE)
     assert d["lateness"][row] == pytest.approx(0.150)
 
@@ -202,7 +209,7 @@ def test_too_many_finished_late_iterations(ctrl):
     clock = LateClock(at=1500, late_ns=1_200_000, every=True)  # every sample 1.2 ms late
     loop, be, rec = make(ctrl, settings(late_window_max=5), clock=clock)
     arm_start(loop)
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_LATE]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_LATE)
     d, row = check_latched(loop, rec, ck.R_LATE)
     assert d["finished_late"][row - 6:row].sum() == 6
 
@@ -211,7 +218,7 @@ def test_lost_datagrams(ctrl):
     loop, be, rec = make(ctrl, settings(lost_periods_max=5))
     arm_start(loop)
     be.silent, be.from_n = True, be.n + 800
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_LOST]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_LOST)
     d, row = check_latched(loop, rec, ck.R_LOST)
     assert np.all(d["new_meas"][row - 5:row + 1] == 0)
     assert d["meas_age"][row] > 0.005
@@ -220,7 +227,7 @@ def test_lost_datagrams(ctrl):
 def test_inconsistent_start(ctrl):
     loop, be, rec = make(ctrl, settings(start_tolerance_mm=1e-4))  # 0.1 um, noise 0.1 mm
     arm_start(loop)
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_START]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_START)
     d, row = check_latched(loop, rec, ck.R_START)
     assert d["traj_t"][row] == 0.0  # at the first trajectory point
 
@@ -240,7 +247,7 @@ def test_estop(ctrl):
     arm_start(loop)
     loop.run(max_samples=loop.k + 700)
     loop.submit("estop")
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_ESTOP]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_ESTOP)
     check_latched(loop, rec, ck.R_ESTOP)
 
 
@@ -248,7 +255,7 @@ def test_recorder_overflow_latches_rather_than_losing_rows(ctrl):
     loop, be, rec = make(ctrl, capacity=300, start_recorder=False)  # writer never drains
     arm_start(loop)
     loop.run(until=lambda lp: lp.mode == "fault" or lp.k > 1000)
-    assert loop.latches[0]["reason"] == ck.REASONS[ck.R_RECORDER]
+    assert loop.latches[0]["reason"] == ck.reason_text(ck.R_RECORDER)
     assert rec.head[0] < 300  # no row was overwritten before the writer took it
 
 
@@ -275,4 +282,4 @@ def test_periods_without_a_measurement_are_not_a_frozen_sensor(ctrl):
     be.silent, be.from_n = True, be.n + 800
     loop.run(max_samples=loop.k + 900)
     assert loop.mode == "running"  # 100 silent periods: neither trip yet
-    assert run_to_fault(loop)["reason"] == ck.REASONS[ck.R_LOST]
+    assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_LOST)

@@ -1,120 +1,97 @@
-"""Command-level and sensor checks of the error latch (compiled).
+"""The runtime's side of the error latch: its parameter vector and its supervisor settings.
 
-TO BE REPLACED by the controller API's supervisor (issue 9 section 1) after the merge: this
-is the one place the runtime implements saturation / NaN / range / frozen checks; the loop
-calls :func:`sensor_checks` and :func:`command_checks` and nothing else of it. Runtime-level
-checks (late iterations, lost datagrams, start consistency) stay in :mod:`hydraulic_ftc.rig.loop`.
-
-Parameter offsets into the loop's parameter vector ``rp`` and the reason codes are defined here
-and used by the loop.
+Every command-level and sensor check (command limit over N samples, NaN command, NaN or
+out-of-range measurement, frozen sensor, soft stroke limits, pressure limit) is the controller
+API's supervisor, :mod:`hydraulic_ftc.control.supervisor`, the same one the simulator kernel
+and the reference path run: :func:`supervisor_settings` builds its
+:class:`~hydraulic_ftc.control.supervisor.SupervisorSettings` from the runtime's ``limits``
+and the bench's I/O channel ranges. What stays here is runtime-level only (late iterations,
+lost datagrams, inconsistent start, E-stop, recorder overflow); the loop latches those through
+:func:`hydraulic_ftc.control.supervisor.trip` with the supervisor's reserved reason codes
+(8-12), so there is one latch (the supervisor state ``ss``) and one reason table
+(:data:`hydraulic_ftc.control.supervisor.REASON_NAMES`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.physics import indices as ix
 
-# latch reasons (recorded as numbers, reported by name)
-R_NONE = 0
-R_COMMAND_LIMIT = 1
-R_COMMAND_NAN = 2
-R_SENSOR_RANGE = 3
-R_SENSOR_FROZEN = 4
-R_STROKE = 5
-R_PRESSURE = 6
-R_LATE = 7
-R_LOST = 8
-R_START = 9
-R_ESTOP = 10
-R_RECORDER = 11
-REASONS = {
-    R_NONE: "none",
-    R_COMMAND_LIMIT: "command beyond its limit",
-    R_COMMAND_NAN: "command not finite",
-    R_SENSOR_RANGE: "sensor out of range or NaN",
-    R_SENSOR_FROZEN: "sensor frozen",
-    R_STROKE: "position beyond the soft stroke limits",
-    R_PRESSURE: "pressure over its limit",
-    R_LATE: "late iterations",
-    R_LOST: "lost datagrams",
-    R_START: "inconsistent start",
-    R_ESTOP: "E-stop",
-    R_RECORDER: "recorder overflow",
-}
+# latch reasons: the supervisor's codes (one table); the runtime's own causes are 8-12
+R_NONE = sv.OK
+R_COMMAND_LIMIT = sv.CMD_LIMIT
+R_COMMAND_NAN = sv.CMD_NONFINITE
+R_SENSOR_NAN = sv.MEAS_NONFINITE
+R_SENSOR_RANGE = sv.SENSOR_RANGE
+R_SENSOR_FROZEN = sv.SENSOR_FROZEN
+R_STROKE = sv.STROKE_LIMIT
+R_PRESSURE = sv.PRESSURE_LIMIT
+R_LATE = sv.LATE
+R_LOST = sv.COMM_LOST
+R_ESTOP = sv.ESTOP
+R_START = sv.INCONSISTENT_START
+R_RECORDER = sv.EXTERNAL  # the recorder's writer fell behind (the runtime's external cause)
+REASONS = sv.REASON_NAMES
+# what the operator reads next to the code (status, summary, latches list): the supervisor's
+# names, except "none" when not latched (the JSON API's value since issue 9) and the
+# recorder overflow named as such
+DETAIL = {R_NONE: "none", R_RECORDER: "recorder overflow"}
 
-# rp layout (float64)
-RP_CMD_LIMIT_V = 0
-RP_CMD_LIMIT_N = 1
-RP_X_MIN = 2
-RP_X_MAX = 3
-RP_P_MAX = 4
-RP_FROZEN_N = 5
-RP_LATE_WINDOW = 6
-RP_LATE_MAX = 7
-RP_LATE_TRIP_NS = 8
-RP_LOST_NS = 9
-RP_START_TOL = 10
-RP_HOLD_N = 11
-RP_SAFE_T = 12
-RP_SAFE_L = 13
-RP_MIN_PS = 14
+
+def reason_text(code: int) -> str:
+    """The reason name of ``code`` for the status / summary (see :data:`DETAIL`)."""
+    code = int(code)
+    return DETAIL.get(code, REASONS.get(code, f"unknown({code})"))
+
+
+# rp layout (float64): runtime-level parameters only
+RP_LATE_WINDOW = 0
+RP_LATE_MAX = 1
+RP_LATE_TRIP_NS = 2
+RP_LOST_NS = 3
+RP_START_TOL = 4
+RP_HOLD_N = 5
+RP_SAFE_T = 6
+RP_SAFE_L = 7
+RP_MIN_PS = 8
 RP_GAIN = 16  # 8 channel gains
 RP_OFFSET = RP_GAIN + ix.N_MEAS
-RP_RAW_LO = RP_OFFSET + ix.N_MEAS
-RP_RAW_HI = RP_RAW_LO + ix.N_MEAS
-RP_FROZEN_MASK = RP_RAW_HI + ix.N_MEAS
-RP_OUT_SCALE = RP_FROZEN_MASK + ix.N_MEAS  # 2
+RP_OUT_SCALE = RP_OFFSET + ix.N_MEAS  # 2
 RP_OUT_OFFSET = RP_OUT_SCALE + 2  # 2
 N_RP = RP_OUT_OFFSET + 2
 
-PRESSURES = (ix.Y_P1, ix.Y_P2, ix.Y_P3, ix.Y_P4, ix.Y_PS)
 
+def supervisor_settings(bench, limits, frozen: bool = True) -> sv.SupervisorSettings:
+    """The supervisor of the runtime from ``limits`` (RigSettings.limits) and the bench.
 
-@njit(cache=True, error_model="numpy", nogil=True)
-def sensor_checks(rp, raw, y, frozen_cnt, last_raw, check_frozen, fresh):
-    """Reason code of the first failing sensor check (0: all fine).
+    * command limit: ``command_limit_v`` over ``command_limit_samples`` samples, per valve
+      ``command_limit_v / full_scale_v`` of the normalised command;
+    * sensor range: each channel's raw range (``io.<channel>.raw_min_v/raw_max_v``) through
+      its gain and offset, in SI; a NaN or infinite measurement trips too;
+    * soft stroke limits, pressure limit (p1..p4, ps), frozen channels and samples.
 
-    The frozen counters advance only on a new measurement (``fresh``): a period without a
-    datagram is the lost-datagram check's business, not a frozen sensor.
+    ``frozen=False``: the same without the frozen-sensor check (the ARMED mode, valves closed:
+    a still cylinder is not a frozen sensor). The delay line is 0: the bench's delay is
+    physical. The loop runs the supervisor on new measurements only, so a period without a
+    datagram never counts as a frozen sample (that is the lost-datagram check's business).
     """
-    for i in range(ix.N_MEAS):
-        if not np.isfinite(raw[i]) or raw[i] < rp[RP_RAW_LO + i] or raw[i] > rp[RP_RAW_HI + i]:
-            return 3  # R_SENSOR_RANGE
-    if y[ix.Y_POS] < rp[RP_X_MIN] or y[ix.Y_POS] > rp[RP_X_MAX]:
-        return 5  # R_STROKE
-    for j in range(len(PRESSURES)):
-        if y[PRESSURES[j]] > rp[RP_P_MAX]:
-            return 6  # R_PRESSURE
-    nf = rp[RP_FROZEN_N]
-    reason = 0
-    for i in range(ix.N_MEAS):
-        if not fresh:
-            pass
-        elif raw[i] == last_raw[i]:
-            frozen_cnt[i] += 1
-        else:
-            frozen_cnt[i] = 0
-        last_raw[i] = raw[i]
-        if check_frozen and nf > 0 and rp[RP_FROZEN_MASK + i] > 0.5 and frozen_cnt[i] >= nf:
-            reason = 4  # R_SENSOR_FROZEN
-    return reason
+    from hydraulic_ftc.rig.virtual_bench import io_vectors
 
-
-@njit(cache=True, error_model="numpy", nogil=True)
-def command_checks(rp, over_cnt, u):
-    """Reason code for the computed commands u (normalised); ``over_cnt[0]`` counts samples."""
-    if not (np.isfinite(u[0]) and np.isfinite(u[1])):
-        return 2  # R_COMMAND_NAN
-    over = False
-    for i in range(2):
-        if abs(u[i] * rp[RP_OUT_SCALE + i]) > rp[RP_CMD_LIMIT_V]:
-            over = True
-    if over:
-        over_cnt[0] += 1
-        if over_cnt[0] >= rp[RP_CMD_LIMIT_N]:
-            return 1  # R_COMMAND_LIMIT
-    else:
-        over_cnt[0] = 0
-    return 0
+    gain, offset, lo, hi, oscale, _ = io_vectors(bench)
+    a = gain * lo + offset
+    b = gain * hi + offset
+    return sv.SupervisorSettings(
+        command_limit=tuple(float(limits.command_limit_v / abs(s)) for s in oscale),
+        command_limit_samples=int(limits.command_limit_samples),
+        safe_command=(0.0, 0.0),
+        sensor_min=tuple(float(v) for v in np.minimum(a, b)),
+        sensor_max=tuple(float(v) for v in np.maximum(a, b)),
+        stroke_min_m=1e-3 * limits.soft_stroke_mm[0],
+        stroke_max_m=1e-3 * limits.soft_stroke_mm[1],
+        pressure_max_pa=limits.pressure_limit_bar * 1e5,
+        frozen_samples=int(limits.frozen_samples) if frozen else 0,
+        frozen_channels=tuple(limits.frozen_channels),
+        delay_samples=0,
+    )

@@ -16,7 +16,7 @@ _SYSTEM = [
     ("compute", "s", "wake-up to command sent"),
     ("finished_late", "-", "1: the command left after the next deadline (E.1.2)"),
     ("mode", "-", "0 idle, 1 armed, 2 running, 3 stopping, 4 fault"),
-    ("latch_reason", "-", "checks.REASONS code (0: none)"),
+    ("latch_reason", "-", "supervisor reason code (control.supervisor.REASON_NAMES; 0: none)"),
     ("health", "-", "bit 0 new measurement, 1 bench watchdog, 2 bench stalled, 3 clipped"),
     ("ref_index", "-", "index into the reference (approach + trajectory)"),
     ("traj_t", "s", "time on the trajectory (negative during the approach)"),

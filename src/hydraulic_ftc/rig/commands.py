@@ -108,7 +108,7 @@ class Runtime:
         row = self.recorder.ring[(h - 1) % self.recorder.ring.shape[0], _MON_IDX]
         out = {c: float(v) for c, v in zip(MONITOR_COLUMNS, row, strict=True)}
         out["mode_name"] = ("idle", "armed", "running", "stopping", "fault")[int(out["mode"])]
-        out["latch"] = ck.REASONS.get(int(out["latch_reason"]), "?")
+        out["latch"] = ck.reason_text(out["latch_reason"])
         return out
 
     # ---- running ----

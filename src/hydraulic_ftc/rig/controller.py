@@ -1,15 +1,17 @@
-"""The runtime's one door to the controller (replace this module after the controller-API merge).
+"""The runtime's one door to the controller: the controller API (docs/controller_api.md).
 
-Today's controller is :func:`hydraulic_ftc.control.iarc_controller.iarc_step` called through
-:func:`hydraulic_ftc.control.dispatch.controller_step`, with the flat (cp, cs) arrays the
-simulator builds in :func:`hydraulic_ftc.sim.simulate.prepare`; the reference and the
-controller schedule (emulated mass / friction) are its precomputed arrays. This module only
-collects those pieces (no control maths here) so the loop calls::
+The loop calls :func:`hydraulic_ftc.control.dispatch.control_step` (controller +
+supervisor, compiled eagerly with its fixed float64 signature), the very function the
+simulator kernel and the scipy reference path call once per sample::
 
-    step(ctrl_id, cp, cs, y, r, u_profile_k, csched_k, dt, u, diag)
+    step(ctrl_id, cp, sp, cs, cw, ss, y, r, u_profile_k, csched_k, dt, u_cmd, u_app, diag)
 
-exactly as the kernel does. ``STATE_LAYOUT`` names the parts of ``cs`` that are recorded (the
-new API generates such a table from its declarative state layout).
+The controller's arrays come from :func:`hydraulic_ftc.sim.simulate.prepare` (which builds
+them with :func:`hydraulic_ftc.control.api.build`), so the runtime's IARC is bit for bit the
+simulator's; the supervisor parameters ``sp`` come from the runtime's limits and the bench's
+channel ranges (:func:`hydraulic_ftc.rig.checks.supervisor_settings`), its state ``ss`` is
+the runtime's one error latch. No control maths here. ``STATE_LAYOUT`` names the parts of
+``cs`` that are recorded (offsets from the controller's declarative state layout).
 """
 
 from __future__ import annotations
@@ -19,19 +21,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydraulic_ftc.control import iarc_controller as ic
-from hydraulic_ftc.control.dispatch import CTRL_IARC, controller_step
+from hydraulic_ftc.control import supervisor as sv
+from hydraulic_ftc.control.dispatch import CTRL_IARC, control_step
 
-step = controller_step  # compiled; the loop calls this and nothing else of control/
+step = control_step  # compiled (fixed signature); with sv.supervise/trip/reset all of control/
+supervise = sv.supervise
 
 # (name, offset in cs, size, unit) of the recorded controller state
 STATE_LAYOUT = (
-    ("in_filter", ic.S_IN, 6, "-"),  # x, v, p1, p2, ps, pt low-pass states
-    ("ref_filter", ic.S_REFF, 4, "-"),
-    ("theta_hat", ic.S_THETA, 7, "SI"),
-    ("dtheta_hat", ic.S_DTHETA, 7, "SI/s"),
-    ("u_prev", ic.S_UPREV, 2, "-"),
-    ("force_ctrl", ic.S_LOADZ, ic.N_LOAD - 1, "-"),
-    ("initialised", ic.S_INIT, 1, "-"),
+    ("in_filter", ic.STATE.offset("in_filt"), 6, "-"),  # x, v, p1, p2, ps, pt low-pass
+    ("ref_filter", ic.STATE.offset("ref_filt"), 4, "-"),
+    ("theta_hat", ic.STATE.offset("theta"), 7, "SI"),
+    ("dtheta_hat", ic.STATE.offset("dtheta"), 7, "SI/s"),
+    ("u_prev", ic.STATE.offset("u_prev"), 2, "-"),
+    ("force_ctrl", ic.STATE.offset("load_z"), ic.N_LOAD - 1, "-"),
+    ("initialised", ic.STATE.offset("initialised"), 1, "-"),
 )
 
 
@@ -52,8 +56,9 @@ class RigController:
     """What the loop needs of one controller configuration (arrays, SI)."""
 
     ctrl_id: int
-    cp: np.ndarray
-    cs0: np.ndarray
+    cp: np.ndarray  # controller parameters (params.param_layout)
+    cs0: np.ndarray  # initial controller state (params.state_layout)
+    cw0: np.ndarray  # controller scratch (params.scratch_layout; never state)
     ref: np.ndarray  # (n, 4) x, v, a, jerk of the trajectory
     csched: np.ndarray  # (n, N_CSCHED) controller schedule on the same grid
     dt: float
@@ -65,6 +70,9 @@ class RigController:
 
     def fresh_state(self) -> np.ndarray:
         return self.cs0.copy()
+
+    def fresh_scratch(self) -> np.ndarray:
+        return self.cw0.copy()
 
 
 @dataclass(frozen=True)
@@ -107,5 +115,5 @@ def build(bench, choice: ControllerChoice) -> RigController:
     meta.pop("noise", None)
     meta.pop("plant_substeps", None)
     meta["choice"] = choice.__dict__
-    return RigController(ctrl_id=CTRL_IARC, cp=prep.cp, cs0=prep.cs, ref=prep.ref,
+    return RigController(ctrl_id=CTRL_IARC, cp=prep.cp, cs0=prep.cs, cw0=prep.cw, ref=prep.ref,
                          csched=prep.csched, dt=prep.dt, meta=meta)

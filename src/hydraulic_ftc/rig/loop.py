@@ -42,7 +42,8 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig import protocol as pr
-from hydraulic_ftc.rig.controller import RigController, step
+from hydraulic_ftc.control import supervisor as sv
+from hydraulic_ftc.rig.controller import RigController, step, supervise
 from hydraulic_ftc.rig.rt import GcPaused, monotonic_ns, request_realtime, sleep_until
 from hydraulic_ftc.rig.settings import RigSettings
 
@@ -84,9 +85,14 @@ _STATE_INDEX = cl.STATE_INDEX
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, rp, ri, rf,
-             frozen_cnt, last_raw, late_ring, over_cnt, ctrl_id, cp, cs, ref, csched, u_prof,
-             dt, y, u, diag, volts, rec, row):
-    """One sample of the runtime (see the module docstring); returns the valve enable (0/1)."""
+             late_ring, ctrl_id, cp, sp, sp_armed, cs, cw, ss, ref, csched, u_prof, dt, y, u,
+             u_app, diag, volts, rec, row):
+    """One sample of the runtime (see the module docstring); returns the valve enable (0/1).
+
+    The latch is the supervisor state ``ss``: its checks run in ``control_step`` (RUNNING,
+    STOPPING) or alone with zero commands (ARMED, ``sp_armed``: no frozen check), on new
+    measurements only; the runtime's own causes latch through ``sv.trip``.
+    """
     mode = ri[RI_MODE]
     for i in range(ix.N_MEAS):
         y[i] = rp[ck.RP_GAIN + i] * raw[i] + rp[ck.RP_OFFSET + i]
@@ -96,36 +102,36 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
     late_ring[slot] = prev_fl
     active = mode == ARMED or mode == RUNNING or mode == STOPPING
     moving = mode == RUNNING or mode == STOPPING
-    s_reason = ck.sensor_checks(rp, raw, y, frozen_cnt, last_raw, moving, n_new > 0)
-    reason = 0
     if active:
         if meas_age_ns > rp[ck.RP_LOST_NS]:
-            reason = ck.R_LOST
+            sv.trip(ss, sv.COMM_LOST, -1)
         elif lateness_ns > rp[ck.RP_LATE_TRIP_NS] or ri[RI_LATECNT] > rp[ck.RP_LATE_MAX]:
-            reason = ck.R_LATE
-        elif s_reason != 0:
-            reason = s_reason
+            sv.trip(ss, sv.LATE, -1)
     kr = ri[RI_KREF]
     u[0] = 0.0
     u[1] = 0.0
-    if reason == 0 and moving:
-        r = rf[RF_R:RF_R + 4]
-        for i in range(4):
-            r[i] = ref[kr, i] if mode == RUNNING else rf[RF_HOLD + i]
-        if (mode == RUNNING and kr == ri[RI_ITRAJ0]
-                and abs(y[ix.Y_POS] - r[0]) > rp[ck.RP_START_TOL]):
-            reason = ck.R_START
-        if reason == 0 and n_new > 0:
-            step(ctrl_id, cp, cs, y, r, u_prof, csched[kr], dt, u, diag)
-            reason = ck.command_checks(rp, over_cnt, u)
-            rf[RF_U] = u[0]
-            rf[RF_U + 1] = u[1]
-        elif reason == 0:  # no new measurement this period: hold the command
-            u[0] = rf[RF_U]
-            u[1] = rf[RF_U + 1]
-    if reason != 0:
+    if active and ss[sv.SS_REASON] == sv.OK:
+        if moving:
+            r = rf[RF_R:RF_R + 4]
+            for i in range(4):
+                r[i] = ref[kr, i] if mode == RUNNING else rf[RF_HOLD + i]
+            if (mode == RUNNING and kr == ri[RI_ITRAJ0]
+                    and abs(y[ix.Y_POS] - r[0]) > rp[ck.RP_START_TOL]):
+                sv.trip(ss, sv.INCONSISTENT_START, ix.Y_POS)
+            elif n_new > 0:
+                step(ctrl_id, cp, sp, cs, cw, ss, y, r, u_prof, csched[kr], dt, u, u_app, diag)
+                rf[RF_U] = u_app[0]
+                rf[RF_U + 1] = u_app[1]
+            else:  # no new measurement this period: hold the command
+                u[0] = rf[RF_U]
+                u[1] = rf[RF_U + 1]
+                u_app[0] = u[0]
+                u_app[1] = u[1]
+        elif n_new > 0:  # ARMED: the supervisor's measurement checks, valves closed
+            supervise(sp_armed, ss, y, u, u_app)
+    if ss[sv.SS_REASON] != sv.OK and mode != FAULT:
         mode = FAULT
-        ri[RI_LATCH] = reason
+        ri[RI_LATCH] = int(ss[sv.SS_REASON])
         ri[RI_NLATCH] += 1
     health = H_NEW if n_new > 0 else 0
     if minfo[MI_STATUS] & pr.ST_WATCHDOG:
@@ -136,9 +142,9 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
     ut = 0.0
     ul = 0.0
     if mode == RUNNING or mode == STOPPING:
-        ut = min(max(u[0], -1.0), 1.0)  # the valve range, as the kernel limits (5.21)
-        ul = min(max(u[1], -1.0), 1.0)
-        if ut != u[0] or ul != u[1]:
+        ut = u_app[0]  # limited to the valve range by the supervisor (5.21)
+        ul = u_app[1]
+        if abs(ut) >= 1.0 or abs(ul) >= 1.0:
             health |= H_CLIPPED
         volts[0] = ut * rp[ck.RP_OUT_SCALE] + rp[ck.RP_OUT_OFFSET]
         volts[1] = ul * rp[ck.RP_OUT_SCALE + 1] + rp[ck.RP_OUT_OFFSET + 1]
@@ -205,17 +211,13 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
 
 
 def loop_params(bench, settings: RigSettings) -> np.ndarray:
-    """The parameter vector ``rp`` of :func:`rig_step` from the bench's channel map + settings."""
+    """The parameter vector ``rp`` of :func:`rig_step`: the runtime-level limits and the
+    bench's channel map (the supervisor's parameters: :func:`supervisor_params`)."""
     from hydraulic_ftc.rig.virtual_bench import io_vectors
 
     lim, ss = settings.limits, settings.start_stop
     dt = 1.0 / bench.sensors.sample_rate_hz
     rp = np.zeros(ck.N_RP)
-    rp[ck.RP_CMD_LIMIT_V] = lim.command_limit_v
-    rp[ck.RP_CMD_LIMIT_N] = lim.command_limit_samples
-    rp[ck.RP_X_MIN], rp[ck.RP_X_MAX] = (1e-3 * v for v in lim.soft_stroke_mm)
-    rp[ck.RP_P_MAX] = lim.pressure_limit_bar * 1e5
-    rp[ck.RP_FROZEN_N] = lim.frozen_samples
     rp[ck.RP_LATE_WINDOW] = lim.late_window_samples
     rp[ck.RP_LATE_MAX] = lim.late_window_max
     rp[ck.RP_LATE_TRIP_NS] = lim.late_trip_ms * 1e6
@@ -224,16 +226,18 @@ def loop_params(bench, settings: RigSettings) -> np.ndarray:
     rp[ck.RP_HOLD_N] = max(1, round(ss.stop_hold_s / dt))
     rp[ck.RP_SAFE_T], rp[ck.RP_SAFE_L] = ss.safe_command_v
     rp[ck.RP_MIN_PS] = lim.min_supply_bar * 1e5
-    gain, offset, lo, hi, oscale, ooff = io_vectors(bench)
+    gain, offset, _, _, oscale, ooff = io_vectors(bench)
     rp[ck.RP_GAIN:ck.RP_GAIN + ix.N_MEAS] = gain
     rp[ck.RP_OFFSET:ck.RP_OFFSET + ix.N_MEAS] = offset
-    rp[ck.RP_RAW_LO:ck.RP_RAW_LO + ix.N_MEAS] = lo
-    rp[ck.RP_RAW_HI:ck.RP_RAW_HI + ix.N_MEAS] = hi
-    for c in lim.frozen_channels:
-        rp[ck.RP_FROZEN_MASK + ix.MEAS_NAMES.index(c)] = 1.0
     rp[ck.RP_OUT_SCALE:ck.RP_OUT_SCALE + 2] = oscale
     rp[ck.RP_OUT_OFFSET:ck.RP_OUT_OFFSET + 2] = ooff
     return rp
+
+
+def supervisor_params(bench, settings: RigSettings) -> tuple[np.ndarray, np.ndarray]:
+    """(sp, sp_armed): the supervisor's parameters while moving and while armed."""
+    return (ck.supervisor_settings(bench, settings.limits).params(),
+            ck.supervisor_settings(bench, settings.limits, frozen=False).params())
 
 
 # ---- clocks: real time, or free running (tests, replays) ------------------------------------
@@ -428,6 +432,8 @@ class RigLoop:
         self.period_ns = int(round(self.dt * 1e9))
         self.clock = clock or RealClock(settings.timing.spin_us)
         self.rp = loop_params(bench, settings)
+        self.sp, self.sp_armed = supervisor_params(bench, settings)
+        self.ss = sv.make_state(self.sp)  # the one error latch (supervisor state)
         self.ri = np.zeros(N_RI, dtype=np.int64)
         self.rf = np.zeros(N_RF)
         self.minfo = np.zeros(N_MI, dtype=np.int64)
@@ -436,12 +442,10 @@ class RigLoop:
         self.aux = np.full(pr.N_AUX, np.nan)
         self.y = np.zeros(ix.N_MEAS)
         self.u = np.zeros(2)
+        self.u_app = np.zeros(2)
         self.volts = np.zeros(2)
         self.u_prof = np.zeros(2)
-        self.frozen_cnt = np.zeros(ix.N_MEAS, dtype=np.int64)
-        self.last_raw = np.full(ix.N_MEAS, np.nan)
         self.late_ring = np.zeros(settings.limits.late_window_samples, dtype=np.int64)
-        self.over_cnt = np.zeros(1, dtype=np.int64)
         self._pending: collections.deque = collections.deque()
         self._in_loop = False
         self._stop = False
@@ -459,6 +463,7 @@ class RigLoop:
         self.ctrl = controller
         self.cp = controller.cp
         self.cs = controller.fresh_state()
+        self.cw = controller.fresh_scratch()
         self.diag = np.zeros(controller.n_diag)
         self.ref = np.ascontiguousarray(controller.ref[:1])
         self.csched = np.ascontiguousarray(controller.csched[:1])
@@ -475,12 +480,16 @@ class RigLoop:
         cs = np.ascontiguousarray(self.ctrl.csched[:4])
         raw = np.zeros(ix.N_MEAS)
         raw[ix.Y_PS] = 7.2
+        ss = sv.make_state(self.sp)
         for k in range(3):
             rig_step(k, 0, 0, 0, 1, raw, self.aux.copy(), self.minfo.copy(), self.mf.copy(),
-                     self.rp, ri, self.rf.copy(), self.frozen_cnt.copy(), self.last_raw.copy(),
-                     self.late_ring.copy(), self.over_cnt.copy(), self.ctrl.ctrl_id, self.cp,
-                     self.ctrl.fresh_state(), ref, cs, self.u_prof, self.dt, self.y.copy(),
-                     self.u.copy(), self.diag.copy(), self.volts.copy(), rec, k % 2)
+                     self.rp, ri, self.rf.copy(), self.late_ring.copy(), self.ctrl.ctrl_id,
+                     self.cp, self.sp, self.sp_armed, self.ctrl.fresh_state(),
+                     self.ctrl.fresh_scratch(), ss, ref, cs, self.u_prof, self.dt,
+                     self.y.copy(), self.u.copy(), self.u_app.copy(), self.diag.copy(),
+                     self.volts.copy(), rec, k % 2)
+        sv.trip(ss, sv.ESTOP, -1)  # the latch paths too (on the scratch state)
+        sv.reset(ss)
         b = pr.Buffers(pr.MEAS_SIZE)
         accept_meas(0, b.u16, b.u32, b.u64, b.f64, self.raw.copy(), self.aux.copy(),
                     self.minfo.copy(), self.mf.copy())
@@ -547,11 +556,11 @@ class RigLoop:
             ref, csched, itraj0 = self.start_reference()
         self.ref, self.csched = ref, csched
         self.cs = self.ctrl.fresh_state()
+        self.cw = self.ctrl.fresh_scratch()
         self.ri[RI_KREF] = 0
         self.ri[RI_NREF] = ref.shape[0]
         self.ri[RI_ITRAJ0] = itraj0
-        self.over_cnt[0] = 0
-        self.frozen_cnt[:] = 0
+        sv.reset(self.ss)  # not latched (ARMED): clears the command and frozen counters
         self.ri[RI_MODE] = RUNNING
         delay = itraj0 * self.dt
         if self.on_start is not None:
@@ -569,7 +578,7 @@ class RigLoop:
         return {"mode": self.mode}
 
     def _cmd_estop(self) -> dict:
-        self._latch(ck.R_ESTOP)
+        self._latch(sv.ESTOP)
         return {"mode": self.mode}
 
     def _cmd_reset(self) -> dict:
@@ -577,8 +586,7 @@ class RigLoop:
         self.ri[RI_LATCH] = 0
         self.ri[RI_LATECNT] = 0
         self.late_ring[:] = 0
-        self.over_cnt[0] = 0
-        self.frozen_cnt[:] = 0
+        sv.reset(self.ss)  # the operator's explicit reset of the one latch
         self.ri[RI_MODE] = IDLE
         return {"mode": self.mode}
 
@@ -593,16 +601,19 @@ class RigLoop:
     def _latch(self, reason: int) -> None:
         """Latch from Python (E-stop, recorder): safe command from this very sample on."""
         if int(self.ri[RI_MODE]) != FAULT:
+            sv.trip(self.ss, int(reason), -1)
+            reason = int(self.ss[sv.SS_REASON])
             self.ri[RI_MODE] = FAULT
             self.ri[RI_LATCH] = reason
             self.ri[RI_NLATCH] += 1
             self.latches.append({"sample": int(self.k), "t_s": self.k * self.dt,
-                                 "reason": ck.REASONS[reason]})
+                                 "reason": ck.reason_text(reason),
+                                 "supervisor": sv.status(self.ss)})
 
     def status(self) -> dict:
         reason = int(self.ri[RI_LATCH])
         y = self.rp[ck.RP_GAIN:ck.RP_GAIN + 8] * self.raw + self.rp[ck.RP_OFFSET:ck.RP_OFFSET + 8]
-        return {"mode": self.mode, "sample": int(self.k), "latch_reason": ck.REASONS[reason],
+        return {"mode": self.mode, "sample": int(self.k), "latch_reason": ck.reason_text(reason),
                 "latch_code": reason, "latches": int(self.ri[RI_NLATCH]),
                 "ref_index": int(self.ri[RI_KREF]), "ref_samples": int(self.ri[RI_NREF]),
                 "trajectory_time_s": (int(self.ri[RI_KREF]) - int(self.ri[RI_ITRAJ0])) * self.dt,
@@ -673,7 +684,7 @@ class RigLoop:
                     if n_new:
                         last_arrival = wake
                     if k - rec.tail[0] >= cap - 1:
-                        self._latch(ck.R_RECORDER)  # the writer fell behind: never overwrite
+                        self._latch(ck.R_RECORDER)  # supervisor code 12 (external)  # the writer fell behind: never overwrite
                         k_row = -1
                     else:
                         k_row = k % cap
@@ -681,10 +692,10 @@ class RigLoop:
                     mode_before = int(self.ri[RI_MODE])
                     enable = rig_step(k, lateness, prev_fl, wake - last_arrival, n_new,
                                       self.raw, self.aux, self.minfo, self.mf, self.rp,
-                                      self.ri, self.rf, self.frozen_cnt, self.last_raw,
-                                      self.late_ring, self.over_cnt, self.ctrl.ctrl_id,
-                                      self.cp, self.cs, self.ref, self.csched, self.u_prof,
-                                      self.dt, self.y, self.u, self.diag, self.volts,
+                                      self.ri, self.rf, self.late_ring, self.ctrl.ctrl_id,
+                                      self.cp, self.sp, self.sp_armed, self.cs, self.cw,
+                                      self.ss, self.ref, self.csched, self.u_prof, self.dt,
+                                      self.y, self.u, self.u_app, self.diag, self.volts,
                                       ring if k_row >= 0 else rec.spare, max(k_row, 0))
                     backend.write(self.volts, enable, k + 1, wake)
                     end = clock.now()
@@ -701,7 +712,8 @@ class RigLoop:
                         st.max_lateness_ns = lateness
                     if int(self.ri[RI_MODE]) == FAULT and mode_before != FAULT:
                         self.latches.append({"sample": k, "t_s": k * self.dt,
-                                             "reason": ck.REASONS[int(self.ri[RI_LATCH])]})
+                                             "reason": ck.reason_text(self.ri[RI_LATCH]),
+                                             "supervisor": sv.status(self.ss)})
                     k += 1
                     self.k = k
                     if until is not None and until(self):
