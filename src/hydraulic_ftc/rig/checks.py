@@ -34,16 +34,30 @@ R_ESTOP = sv.ESTOP
 R_START = sv.INCONSISTENT_START
 R_RECORDER = sv.EXTERNAL  # the recorder's writer fell behind (the runtime's external cause)
 REASONS = sv.REASON_NAMES
-# what the operator reads next to the code (status, summary, latches list): the supervisor's
-# names, except "none" when not latched (the JSON API's value since issue 9) and the
-# recorder overflow named as such
-DETAIL = {R_NONE: "none", R_RECORDER: "recorder overflow"}
+# what the operator reads (status ``latch_reason``, summary ``latches``): display texts keyed
+# by the supervisor's codes, the JSON API's values since the runtime existed (the panel shows
+# them); the code itself is ``latch_code`` and the supervisor's name ``latch_name``
+TEXT = {
+    sv.OK: "none",
+    sv.CMD_NONFINITE: "command not finite",
+    sv.CMD_LIMIT: "command beyond its limit",
+    sv.MEAS_NONFINITE: "sensor out of range or NaN",
+    sv.SENSOR_RANGE: "sensor out of range or NaN",
+    sv.SENSOR_FROZEN: "sensor frozen",
+    sv.STROKE_LIMIT: "position beyond the soft stroke limits",
+    sv.PRESSURE_LIMIT: "pressure over its limit",
+    sv.LATE: "late iterations",
+    sv.COMM_LOST: "lost datagrams",
+    sv.ESTOP: "E-stop",
+    sv.INCONSISTENT_START: "inconsistent start",
+    R_RECORDER: "recorder overflow",
+}
 
 
 def reason_text(code: int) -> str:
-    """The reason name of ``code`` for the status / summary (see :data:`DETAIL`)."""
+    """The display text of supervisor reason ``code`` (see :data:`TEXT`)."""
     code = int(code)
-    return DETAIL.get(code, REASONS.get(code, f"unknown({code})"))
+    return TEXT.get(code, REASONS.get(code, f"unknown({code})"))
 
 
 # rp layout (float64): runtime-level parameters only

@@ -614,7 +614,8 @@ class RigLoop:
         reason = int(self.ri[RI_LATCH])
         y = self.rp[ck.RP_GAIN:ck.RP_GAIN + 8] * self.raw + self.rp[ck.RP_OFFSET:ck.RP_OFFSET + 8]
         return {"mode": self.mode, "sample": int(self.k), "latch_reason": ck.reason_text(reason),
-                "latch_code": reason, "latches": int(self.ri[RI_NLATCH]),
+                "latch_code": reason, "latch_name": sv.REASON_NAMES.get(reason, "?"),
+                "latches": int(self.ri[RI_NLATCH]),
                 "ref_index": int(self.ri[RI_KREF]), "ref_samples": int(self.ri[RI_NREF]),
                 "trajectory_time_s": (int(self.ri[RI_KREF]) - int(self.ri[RI_ITRAJ0])) * self.dt,
                 "meas_seq": int(self.minfo[MI_SEQ]),
