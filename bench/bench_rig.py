@@ -9,8 +9,9 @@ Measured:
 
 1. the controller step (IARC + estimator + force controller + supervisor: the controller
    API's ``dispatch.control_step``, warmed up before timing) and the whole compiled loop
-   step ``rig_step`` (channel map, runtime checks, controller + supervisor, recording row): per call from Python with ``perf_counter_ns`` over a
-   20 s sine replay (includes numba's dispatch, given separately);
+   step ``rig_step`` (channel map, runtime checks, controller + supervisor, recording row):
+   per call from Python with ``perf_counter_ns`` over a 20 s sine replay (includes numba's
+   dispatch, given separately);
 2. ``hftc rig run --backend virtual`` (the nominal scenario, sine, ``--duration`` s): lateness
    (wake-up - deadline) p50/p99/p99.9/max, compute time, finished-late samples and misses
    (> 1 period late) per minute, bench stalls; and in the same minutes a bare

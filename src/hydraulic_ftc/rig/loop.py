@@ -5,9 +5,11 @@ Per sample k (deadline t0 + k * period):
 1. wait: sleep, then spin for the last ``spin_us`` (:func:`hydraulic_ftc.rig.rt.sleep_until`);
 2. apply an operator command, if one is queued (arm, start, stop, E-stop, reset, load);
 3. ``backend.read``: the newest measurement (raw channel values, bench status);
-4. :func:`rig_step` (compiled, no allocation, releases the GIL): channel map, the checks of
-   the error latch, the controller step through :mod:`hydraulic_ftc.rig.controller`, the
-   command limit and its voltage, and the whole recording row;
+4. :func:`rig_step` (compiled, no allocation, releases the GIL): channel map, the runtime's
+   own latch causes (lost datagrams, lateness, inconsistent start) through
+   ``supervisor.trip``, the controller API's ``control_step`` (controller + supervisor: the
+   command and sensor checks, the one latch, the ±1 limit) through
+   :mod:`hydraulic_ftc.rig.controller`, the voltages, and the whole recording row;
 5. ``backend.write``: the two valve voltages and the enable;
 6. timing of the sample into its row (compute time, finished-late flag), then the row is
    published to the recorder's writer.
@@ -37,12 +39,12 @@ import numpy as np
 from numba import njit
 
 from hydraulic_ftc import trajectories as tr
+from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.errors import ConfigError, HftcError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig import protocol as pr
-from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.rig.controller import RigController, step, supervise
 from hydraulic_ftc.rig.rt import GcPaused, monotonic_ns, request_realtime, sleep_until
 from hydraulic_ftc.rig.settings import RigSettings
@@ -685,7 +687,8 @@ class RigLoop:
                     if n_new:
                         last_arrival = wake
                     if k - rec.tail[0] >= cap - 1:
-                        self._latch(ck.R_RECORDER)  # supervisor code 12 (external)  # the writer fell behind: never overwrite
+                        # the writer fell behind: never overwrite (supervisor code 12)
+                        self._latch(ck.R_RECORDER)
                         k_row = -1
                     else:
                         k_row = k % cap
