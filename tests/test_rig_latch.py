@@ -283,3 +283,42 @@ def test_periods_without_a_measurement_are_not_a_frozen_sensor(ctrl):
     loop.run(max_samples=loop.k + 900)
     assert loop.mode == "running"  # 100 silent periods: neither trip yet
     assert run_to_fault(loop)["reason"] == ck.reason_text(ck.R_LOST)
+
+
+def test_runtime_recording_replays_bit_for_bit_through_the_controller_api(ctrl):
+    """One controller + supervisor (issue 9): the runtime's computed commands are those of
+    control.api (build/init/step) fed the recorded measurements, references and schedule,
+    with the supervisor built from the runtime's limits and the bench's channel ranges."""
+    from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+    from hydraulic_ftc.config.scenario import load_scenario
+    from hydraulic_ftc.control import api
+    from hydraulic_ftc.control.settings import IarcOptions
+    from hydraulic_ftc.design import controller_settings
+
+    st = settings()
+    loop, be, rec = make(ctrl, st)
+    arm_start(loop)
+    loop.run(until=lambda lp: lp.mode in ("armed", "fault"))
+    assert loop.mode == "armed"
+    rec.close()
+    d = rec.data()
+    opts = iarc_options(CampaignOptions())
+    opts = IarcOptions(**{**opts.__dict__,
+                          "initial": load_scenario("nominal").initial_estimates})
+    params = api.build(controller_settings(BENCH, "iarc", iarc=opts,
+                                           supervisor=ck.supervisor_settings(BENCH, st.limits)))
+    np.testing.assert_array_equal(params.cp, ctrl.cp)  # the adapter builds the API's IARC
+    np.testing.assert_array_equal(params.cs0, ctrl.cs0)
+    np.testing.assert_array_equal(params.sp, loop.sp)
+    state = api.init(params)
+    rows = np.flatnonzero((d["mode"] == 2) | (d["mode"] == 3))
+    assert len(rows) > 4000 and np.all(d["new_meas"][rows] == 1)
+    y = np.ascontiguousarray(np.column_stack([d[n] for n in ix.MEAS_NAMES]))
+    r = np.ascontiguousarray(np.column_stack([d[n] for n in ix.REF_NAMES]))
+    sch = np.ascontiguousarray(np.column_stack([d["m_emu"], d["b_emu"], d["fc_emu"]]))
+    u = np.zeros((len(rows), 2))
+    for j, k in enumerate(rows):
+        u[j] = api.step(params, state, y[k], r[k], sched=sch[k])[0]
+    np.testing.assert_array_equal(u[:, 0], d["u_t_cmd"][rows])
+    np.testing.assert_array_equal(u[:, 1], d["u_l_cmd"][rows])
+    assert not state.latched and np.abs(u[:, 0]).max() > 0.05  # it did move the valves
