@@ -11,6 +11,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hydraulic_ftc.config.io import IoMap
+
 # strict: a string such as "80.0" or "yes" is not converted; NaN and infinity are refused
 STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 # an item of a list/tuple field (TOML arrays are lists; the container itself is lax)
@@ -193,6 +195,7 @@ class Bench(_Strict):
     leakage: Leakage
     sensors: Sensors
     simulation: Simulation
+    io: IoMap = IoMap()  # channel map of the real-time runtime (config/io.py)
 
     @model_validator(mode="after")
     def _within_valve_ratings(self) -> Bench:
