@@ -23,7 +23,8 @@ server refuses to start without a token, and every request must carry
 ``Authorization: Bearer TOKEN`` (WebSocket: ``?token=TOKEN``).
 """
 
-from __future__ import annotations
+# (no `from __future__ import annotations`: FastAPI resolves the annotations of the routes
+# defined inside make_app (Request, Presets, ...) at run time; issue 11)
 
 import dataclasses
 import ipaddress
@@ -264,7 +265,7 @@ class CommandServer:
         self.server.install_signal_handlers = lambda: None  # the loop's thread owns signals
         self.thread = threading.Thread(target=self.server.run, name="hftc-server", daemon=True)
 
-    def start(self) -> CommandServer:
+    def start(self) -> "CommandServer":
         self.thread.start()
         for _ in range(200):
             if self.server.started:
