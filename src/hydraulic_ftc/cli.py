@@ -292,6 +292,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_tune import register as register_tune
 
     register_tune(app)
+    from hydraulic_ftc.cli_panel import register as register_panel  # after the rig group
+
+    register_panel(app)
 
 
 _register_subcommands()
