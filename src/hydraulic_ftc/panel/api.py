@@ -268,7 +268,11 @@ def attach(app, ctx: PanelContext):
 
     @panel.middleware("http")
     async def auth(request: Request, call_next):
-        if request.url.path.startswith("/api/") and not _token_ok(
+        path = request.url.path  # the full path (mounted: /panel/api/...)
+        root = request.scope.get("root_path", "")
+        if root and path.startswith(root):
+            path = path[len(root):]
+        if path.startswith("/api/") and not _token_ok(
                 ctx.token, request.headers, request.query_params):
             return JSONResponse({"detail": "missing or wrong token"}, status_code=401)
         return await call_next(request)
@@ -555,7 +559,8 @@ def loop_timing(rt, seconds: float = 5.0) -> dict:
     per_ms = (rt.loop.dt + np.diff(lat)) * 1e3
     comp_us = block[:, cl.C_COMPUTE] * 1e6
     edges = np.linspace(0.0, 3.0, 31)
-    counts, _ = np.histogram(np.clip(per_ms, 0.0, 3.0 - 1e-9), bins=edges)
+    short = per_ms < 3.0  # the longer ones are counted as "over_3ms"
+    counts, _ = np.histogram(np.clip(per_ms[short], 0.0, None), bins=edges)
     health = block[:, cl.C_HEALTH].astype(np.int64)
     q = (50, 99, 99.9)
     out.update({

@@ -253,16 +253,13 @@ async function recordings() {
   } catch (e) { say("rec-msg", e.message, false); }
 }
 
-async function download(name, what) {
-  await act("rec-msg", async () => {
-    const blob = await api("GET", `/panel/api/recordings/${encodeURIComponent(name)}/${what}`, undefined, {blob: true});
-    const a = document.createElement("a");
-    a.href = URL.createObjectURL(blob);
-    a.download = `${name}_recording.${what === "events" ? "jsonl" : what}`;
-    document.body.appendChild(a); a.click(); a.remove();
-    setTimeout(() => URL.revokeObjectURL(a.href), 60000);
-    return blob;
-  }, (b) => `downloaded ${what} of ${name} (${(b.size / 1e6).toFixed(2)} MB)`);
+function download(name, what) {
+  // a plain link (the browser streams the file to disk); the token rides in the query
+  const a = document.createElement("a");
+  a.href = `/panel/api/recordings/${encodeURIComponent(name)}/${what}` + (TOKEN ? "?token=" + encodeURIComponent(TOKEN) : "");
+  a.download = `${name}_${what === "events" ? "events.jsonl" : "recording." + what}`;
+  document.body.appendChild(a); a.click(); a.remove();
+  say("rec-msg", `downloading ${what} of ${name}`, true);
 }
 
 let plotlyLoading = null;
@@ -377,7 +374,7 @@ function onFrame(f) {
   push(B.p3, f.p3_meas * 1e-5); push(B.p4, f.p4_meas * 1e-5);
   push(B.ut, f.u_t_v); push(B.ul, f.u_l_v);
   for (let i = 0; i < 7; i++) {
-    const v = f["theta" + (i + 1) + "_hat"];
+    const v = f.mode >= 2 ? f["theta" + (i + 1) + "_hat"] : null;  // idle/armed: no estimator
     push(B.th[i], v === null ? null : v * THETA[i][1]);
     const tv = f.theta_true ? f.theta_true[i] : null;
     push(B.tt[i], tv === null || tv === undefined ? null : tv * THETA[i][1]);
@@ -408,7 +405,16 @@ function mkChart(el, key, title, ylabel, series, height, yRange) {
   const data = [[]].concat(series.map(() => []));
   CHARTS[key] = new uPlot(opts, data, el);
   CHARTS[key]._el = el;
+  CHARTS[key]._visible = true;
+  VISIBILITY.observe(el);
 }
+// charts scrolled out of view are not redrawn (they catch up when they come back)
+const VISIBILITY = new IntersectionObserver((entries) => {
+  for (const e of entries) {
+    for (const c of Object.values(CHARTS)) if (c._el === e.target) c._visible = e.isIntersecting;
+    if (e.isIntersecting) S.dirty = true;
+  }
+});
 function buildCharts() {
   const W = 140;
   mkChart($("plot-pos"), "pos", "position and reference", "x [mm]", [["x", "#1f77b4"], ["x_ref", "#ff7f0e", true]], W);
@@ -444,11 +450,12 @@ function draw() {
   while (i0 < b.t.length && b.t[i0] < tEnd - WINDOW_S) i0++;
   const sl = (a) => { const o = []; for (let i = i0; i < a.length; i += PLOT_EVERY) o.push(a[i]); return o; };
   const t = sl(b.t);
-  CHARTS.pos.setData([t, sl(b.x), sl(b.xref)]);
-  CHARTS.err.setData([t, sl(b.err)]);
-  CHARTS.p.setData([t, sl(b.p1), sl(b.p2), sl(b.p3), sl(b.p4)]);
-  CHARTS.u.setData([t, sl(b.ut), sl(b.ul)]);
-  for (let i = 0; i < 7; i++) CHARTS["th" + (i + 1)].setData([t, sl(b.th[i]), sl(b.tt[i])]);
+  const set = (c, series) => { if (c._visible) c.setData([t].concat(series.map(sl))); };
+  set(CHARTS.pos, [b.x, b.xref]);
+  set(CHARTS.err, [b.err]);
+  set(CHARTS.p, [b.p1, b.p2, b.p3, b.p4]);
+  set(CHARTS.u, [b.ut, b.ul]);
+  for (let i = 0; i < 7; i++) set(CHARTS["th" + (i + 1)], [b.th[i], b.tt[i]]);
   S.draws++;
   S.lastDraw = now;
   readouts();
