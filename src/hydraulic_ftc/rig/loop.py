@@ -15,8 +15,11 @@ Per sample k (deadline t0 + k * period):
 The loop never branches on the kind of bench: a backend (UDP to the virtual bench or to an
 I/O board, or :class:`SyncBackend` stepping a plant in-process for tests) is one object with
 ``read`` / ``write``. Late samples are not skipped: the loop runs behind, back to back, until it
-has caught up, so every period has its sample and the recording has no gaps; a lateness over
-``limits.late_trip_ms`` or too many finished-late samples in the window trips the latch.
+has caught up, so every period has its sample and the recording has no gaps; while behind it
+takes the queued measurements one per sample (each catch-up sample sees its own period's
+measurement), on time the newest one. A period without a new measurement holds the last
+command (the controller steps only on new data). A lateness over ``limits.late_trip_ms`` or
+too many finished-late samples in the window trips the latch.
 
 Modes: IDLE (0 V, checks off) -> arm -> ARMED (0 V, checks on) -> start -> RUNNING
 (approach to the first point, dwell, trajectory) -> STOPPING (hold, then 0 V) -> ARMED. Any
@@ -60,7 +63,8 @@ N_RI = 10
 # rf (float64 runtime state)
 RF_HOLD = 0  # 4: the reference held while stopping
 RF_R = 4  # 4: the reference of this sample (scratch)
-N_RF = 8
+RF_U = 8  # 2: the last computed commands (held while no new measurement arrives)
+N_RF = 10
 # minfo (int64) / mf (float64): what the backend read
 MI_SEQ = 0
 MI_ECHO = 1
@@ -111,9 +115,14 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
         if (mode == RUNNING and kr == ri[RI_ITRAJ0]
                 and abs(y[ix.Y_POS] - r[0]) > rp[ck.RP_START_TOL]):
             reason = ck.R_START
-        if reason == 0:
+        if reason == 0 and n_new > 0:
             step(ctrl_id, cp, cs, y, r, u_prof, csched[kr], dt, u, diag)
             reason = ck.command_checks(rp, over_cnt, u)
+            rf[RF_U] = u[0]
+            rf[RF_U + 1] = u[1]
+        elif reason == 0:  # no new measurement this period: hold the command
+            u[0] = rf[RF_U]
+            u[1] = rf[RF_U + 1]
     if reason != 0:
         mode = FAULT
         ri[RI_LATCH] = reason
@@ -284,21 +293,33 @@ class UdpBackend:
         import select
 
         end = monotonic_ns() + int(self.timeout_s * 1e9)
-        while monotonic_ns() < end:
+        while monotonic_ns() < end:  # drop the backlog, wait for a valid measurement
             r, _, _ = select.select([self.sock], [], [], 0.05)
             if r:
                 n = self.sock.recv_into(self.rx.raw)
                 if pr.header_ok(n, pr.MEAS_SIZE, pr.KIND_MEAS, self.rx.u16, self.rx.u32):
-                    self.simulated = bool(self.rx.u32[pr.W32_STATUS] & pr.ST_SIMULATED)
-                    return
+                    break
+        else:
+            self._no_bench()
+        while True:  # empty the queue, then wait for the next (fresh) one without taking it
+            try:
+                self.sock.recv_into(self.rx.raw)
+            except (BlockingIOError, InterruptedError):
+                break
+        r, _, _ = select.select([self.sock], [], [], self.timeout_s)
+        if not r:
+            self._no_bench()
+
+    def _no_bench(self):
         raise ConfigError(f"link: no measurement from the bench at {self.bench_addr[0]}:"
                           f"{self.bench_addr[1]} within {self.timeout_s} s (is it running "
                           "and sending to link.listen_port?)")
 
-    def read(self, raw, aux, minfo, mf) -> int:
+    def read(self, raw, aux, minfo, mf, newest=True) -> int:
+        """Take the newest measurement (``newest``), or the next queued one (catching up)."""
         n_new = 0
         rx = self.rx
-        while True:
+        while not (n_new and not newest):
             try:
                 n = self.sock.recv_into(rx.raw)
             except (BlockingIOError, InterruptedError):
@@ -359,7 +380,7 @@ class SyncBackend:
     def wait_first(self, clock) -> None:
         return None
 
-    def read(self, raw, aux, minfo, mf) -> int:
+    def read(self, raw, aux, minfo, mf, newest=True) -> int:
         pl = self.plant
         aux[0], aux[1] = pl.s[ix.X_POS], pl.s[ix.X_VEL]
         t = pl.ticks * pl.dt
@@ -460,11 +481,12 @@ class RigLoop:
                      self.late_ring.copy(), self.over_cnt.copy(), self.ctrl.ctrl_id, self.cp,
                      self.ctrl.fresh_state(), ref, cs, self.u_prof, self.dt, self.y.copy(),
                      self.u.copy(), self.diag.copy(), self.volts.copy(), rec, k % 2)
-        accept_meas(0, *(np.zeros(64, dtype=d) for d in ("<u2", "<u4", "<u8")),
-                    np.zeros(16), self.raw.copy(), self.aux.copy(), self.minfo.copy(),
-                    self.mf.copy())
+        b = pr.Buffers(pr.MEAS_SIZE)
+        accept_meas(0, b.u16, b.u32, b.u64, b.f64, self.raw.copy(), self.aux.copy(),
+                    self.minfo.copy(), self.mf.copy())
+        pr.header_ok(0, pr.MEAS_SIZE, pr.KIND_MEAS, b.u16, b.u32)
         tx = pr.Buffers(pr.CMD_SIZE)
-        pr.encode_cmd(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 1, 0, False, 0.0, 0.0)
+        pr.encode_cmd(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 1, 0, 0, 0.0, 0.0)
 
     # ---- commands (any thread) ----
     @property
@@ -574,6 +596,8 @@ class RigLoop:
             self.ri[RI_MODE] = FAULT
             self.ri[RI_LATCH] = reason
             self.ri[RI_NLATCH] += 1
+            self.latches.append({"sample": int(self.k), "t_s": self.k * self.dt,
+                                 "reason": ck.REASONS[reason]})
 
     def status(self) -> dict:
         reason = int(self.ri[RI_LATCH])
@@ -615,7 +639,6 @@ class RigLoop:
         if isinstance(self.clock, RealClock):
             self.realtime = request_realtime(tm.cpu, tm.fifo_priority)
         self.warmup()
-        self.backend.wait_first(self.clock)
         rec = self.recorder
         ring = rec.ring
         cap = ring.shape[0]
@@ -630,18 +653,24 @@ class RigLoop:
         self._stop = False
         k = self.k
         late_ns = int(2 * period)
-        t0 = clock.now() + period // 2  # half a period after the measurement that woke us
+        half = period // 2
         try:
             with GcPaused(tm.gil_switch_interval_us * 1e-6):
+                # phase: half a period after the newest measurement (the bench answers then)
+                backend.wait_first(clock)
+                last_arrival = clock.now()
+                t0 = last_arrival + period // 2 - k * period
                 while not self._stop:
                     if max_samples is not None and k >= max_samples:
                         break
                     deadline = t0 + k * period
                     wake = clock.wait(deadline)
-                    mode_before = int(self.ri[RI_MODE])
                     if self._pending:
                         self._run_pending()
-                    n_new = backend.read(self.raw, self.aux, self.minfo, self.mf)
+                    # on time: the newest measurement; behind: the next one queued, so
+                    # each catch-up sample gets the measurement of its own period
+                    n_new = backend.read(self.raw, self.aux, self.minfo, self.mf,
+                                         wake - deadline < half)
                     if n_new:
                         last_arrival = wake
                     if k - rec.tail[0] >= cap - 1:
@@ -650,6 +679,7 @@ class RigLoop:
                     else:
                         k_row = k % cap
                     lateness = wake - deadline
+                    mode_before = int(self.ri[RI_MODE])
                     enable = rig_step(k, lateness, prev_fl, wake - last_arrival, n_new,
                                       self.raw, self.aux, self.minfo, self.mf, self.rp,
                                       self.ri, self.rf, self.frozen_cnt, self.last_raw,

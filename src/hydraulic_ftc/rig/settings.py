@@ -26,7 +26,9 @@ class Limits(_Strict):
 
     command_limit_v: float = Field(10.0, gt=0, description="|computed command| limit [V]")
     command_limit_samples: int = Field(
-        1, ge=1, description="consecutive samples beyond the limit before the latch trips")
+        20, ge=1, description="consecutive samples beyond the limit before the latch trips "
+                              "(the thesis: 1; a VM stall makes the IARC correct hard for a "
+                              "few ms, the valve saturates meanwhile)")
     soft_stroke_mm: tuple[float, float] = Field(
         (-190.0, 190.0), description="measured position must stay inside [mm]")
     pressure_limit_bar: float = Field(230.0, gt=0, description="any measured pressure [bar]")
@@ -53,7 +55,8 @@ class Timing(_Strict):
     spin_us: float = Field(300.0, ge=0, le=2000, description="busy-wait before each deadline")
     cpu: int | None = Field(None, ge=0, description="pin the loop to this CPU (if allowed)")
     fifo_priority: int | None = Field(
-        None, ge=1, le=99, description="SCHED_FIFO priority (if allowed)")
+        50, ge=1, le=99, description="SCHED_FIFO priority, tried; refused -> SCHED_OTHER, "
+                                     "reported (None: do not try)")
     gil_switch_interval_us: float = Field(200.0, gt=0, description="sys.setswitchinterval")
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -351,6 +352,11 @@ class BenchServer:
         tx = pr.Buffers(pr.MEAS_SIZE)
         self._aux = np.zeros(pr.N_AUX)
         pl = self.plant
+        # compile the codecs for these buffers before the clock starts
+        pr.header_ok(0, pr.CMD_SIZE, pr.KIND_CMD, rx.u16, rx.u32)
+        pr.encode_meas(tx.u16, tx.u32, tx.u64, tx.i64, tx.f64, 0, 0, 0, 0.0, 0, 0, pl.raw,
+                       self._aux)
+        si_to_raw(pl.y, pl.gain, pl.offset, pl.raw)
         spin = int(self.spin_us * 1e3)
         period = self.period_ns
         with GcPaused():
@@ -424,7 +430,9 @@ def serve(bench: Bench | str | Path | None = None, host: str = "127.0.0.1",
     def _stop(signum, frame):
         srv.running = False
 
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     # compile before the clock starts
     bench_tick(plant.s.copy(), plant.lag.copy(), plant.zv.copy(), np.zeros(ix.N_MEAS), 0.0, 0.0,
                plant.sched, plant.p, plant.sp, plant.vb, plant.va, plant.h, plant.n_sub,
