@@ -70,6 +70,7 @@ def panel(tmp_path_factory):
     fake = FakeBench()
     ctx = PanelContext(rt=rt, record_root=root, session_dir=root / "s1",
                        bench_addr=fake.addr, plant_bench=bench)
+    ctx.bench_status = {"faults": dict(fake.faults)}  # what the status poll would keep fresh
     client = TestClient(attach(make_app(rt), ctx))
     th = threading.Thread(target=rt.run, kwargs={"handle_signals": False}, daemon=True)
     th.start()
@@ -217,6 +218,10 @@ def test_fault_injection_validated_sent_and_logged(panel):
     assert json.loads(lines[-1])["set"] == {"internal_leak_mm2": 2.0}
     assert c.post("/panel/api/faults/clear", headers=A).status_code == 200
     assert fake.requests[-1] == {"op": "clear"}
+    assert rt.loop.mode == "idle"
+    assert c.post("/panel/api/bench/reset_plant", headers=A).status_code == 200
+    assert fake.requests[-1] == {"op": "reset_plant"}
+    assert c.post("/panel/api/bench/reset_plant", headers=B).status_code == 423
 
 
 def test_run_monitor_estop_from_a_watcher_and_reset(panel):

@@ -118,12 +118,20 @@ def _latch_reason(page) -> str:
 def _run_and_fault(page) -> str | None:
     """One run: None when every check passed, else the reason of the latch that stopped it."""
     page.evaluate("window.scrollTo(0, 0)")
+    page.evaluate("document.getElementById('fault-msg').textContent = ''")
     page.click("#btn-fault-clear")
     page.wait_for_selector("#fault-msg.ok:has-text('cleared')")
+    page.click("#btn-plant-reset")  # the rod drifts with the valves closed; start from rest
+    page.wait_for_selector("#fault-msg.ok:has-text('plant reset')")
     page.click("#btn-arm")
-    page.wait_for_function("document.getElementById('mode').textContent === 'armed'")
+    page.wait_for_function("['armed', 'fault'].includes(document.getElementById('mode')"
+                           ".textContent)")
+    if page.inner_text("#mode").lower() == "fault":
+        return _latch_reason(page)
     page.click("#btn-start")
-    page.wait_for_selector("#run-msg.ok:has-text('started')")
+    page.wait_for_selector("#run-msg:has-text('started'), #mode:has-text('fault')")
+    if page.evaluate("window.hftc.status.mode") == "fault":
+        return _latch_reason(page)
     # the position plot updates from the monitor stream (x and, while running, x_ref)
     t0 = page.evaluate("window.hftc.charts.pos.data[0].slice(-1)[0] || 0")
     if _until(page, f"(() => {{ const d = window.hftc.charts.pos.data;"

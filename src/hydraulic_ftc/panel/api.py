@@ -28,6 +28,7 @@
   ``POST /panel/api/faults``              fault injection on the virtual bench (its
                                           :class:`~hydraulic_ftc.rig.virtual_bench.FaultSet`)
   ``POST /panel/api/faults/clear``        back to the bench file's values
+  ``POST /panel/api/bench/reset_plant``   virtual bench: rod at rest at mid-stroke (idle only)
   ``GET  /panel/api/events``              the session's event log (every command and fault
                                           with its sample number and time)
   ``GET  /panel/api/recordings``          recordings under the record root
@@ -401,6 +402,14 @@ def attach(app, ctx: PanelContext):
         ctx.bench_status = dict(ctx.bench_status, faults=reply["faults"])
         ev = ctx.events.add("fault_clear")
         return {"faults": reply["faults"], "event": ev}
+
+    @panel.post("/api/bench/reset_plant")
+    async def reset_plant():
+        if rt.loop.mode != "idle":
+            raise HTTPException(409, f"not allowed in mode {rt.loop.mode} (the virtual plant is "
+                                     "put back at rest only while the runtime is idle)")
+        await asyncio.to_thread(call, ctx.bench_control, {"op": "reset_plant"})
+        return {"event": ctx.events.add("plant_reset")}
 
     @panel.get("/api/events")
     def events(since: int = 0):

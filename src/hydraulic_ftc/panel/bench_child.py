@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peer-port", type=int, required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-noise", action="store_true")
+    ap.add_argument("--fifo-priority", type=int, default=None)
     ap.add_argument("--parent", type=int, default=os.getppid())
     a = ap.parse_args(argv)
     _die_with_parent(a.parent)
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         serve(a.bench, "127.0.0.1", a.port, ("127.0.0.1", a.peer_port), a.seed,
-              not a.no_noise, ready=ready)
+              not a.no_noise, fifo_priority=a.fifo_priority, ready=ready)
     except HftcError as e:
         print(f"error: {e}", file=sys.stderr, flush=True)
         return 2

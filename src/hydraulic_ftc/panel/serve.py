@@ -95,6 +95,8 @@ def _spawn_bench(opt: ServeOptions, st, seed: int, log_path: Path) -> subprocess
            "--seed", str(seed), "--parent", str(os.getpid())]
     if not opt.noise:
         cmd.append("--no-noise")
+    if st.timing.fifo_priority is not None:  # just below the runtime loop's, as `hftc rig run`
+        cmd += ["--fifo-priority", str(max(1, st.timing.fifo_priority - 1))]
     b = opt.plant_bench or opt.bench
     if b is not None:
         cmd += ["--bench", str(b)]

@@ -134,6 +134,7 @@ async function refresh() {
     $("btn-reset").disabled = st.mode !== "fault";
     const virt = info.backend === "virtual";
     for (const b of ["btn-fault-apply", "btn-fault-clear"]) $(b).disabled = !virt;
+    $("btn-plant-reset").disabled = !virt || st.mode !== "idle";
     renderLatches(ps.latch_history || []);
     renderBench(ps.bench_status || {});
     if (!S.presetsLoaded) loadPresets();
@@ -542,6 +543,8 @@ function wire() {
   };
   $("btn-fault-clear").onclick = () => act("fault-msg", () => api("POST", "/panel/api/faults/clear"),
     (r) => `cleared at t = ${fmt(r.event.t_s, 3)} s`);
+  $("btn-plant-reset").onclick = () => act("fault-msg", () => api("POST", "/panel/api/bench/reset_plant"),
+    (r) => `plant reset at t = ${fmt(r.event.t_s, 3)} s`);
   $("btn-fig-close").onclick = () => $("fig-dialog").close();
 }
 
