@@ -138,7 +138,7 @@ def _run_and_fault(page) -> str | None:
                     f" return d[0].slice(-1)[0] > {t0} + 3 &&"
                     f" d[2].filter(v => v !== null).length > 100; }})()"):
         return _latch_reason(page)
-    if _until(page, "f.traj_t > 1"):
+    if _until(page, "f.traj_t > 3"):  # the estimates have settled a little
         return _latch_reason(page)
     _shot(page, "running")
     # leakage fault: theta6 moves towards its new true value (virtual bench)
@@ -150,11 +150,13 @@ def _run_and_fault(page) -> str | None:
     if _until(page, f"Math.abs(f.theta_true[5] - {true6_0}) > 1e-5"):
         return _latch_reason(page)
     true6_1 = page.evaluate("window.hftc.last.theta_true[5]")
-    if _until(page, f"Math.abs(f.theta6_hat - {th6_0}) > 0.3 * Math.abs({true6_1} - {true6_0})",
-              timeout=90_000):
+    # theta6 moves by a good part of the change and ends nearer its new true value
+    if _until(page, f"Math.abs(f.theta6_hat - {th6_0}) > 0.3 * Math.abs({true6_1} - {true6_0})"
+                    f" && Math.abs(f.theta6_hat - f.theta_true[5]) <"
+                    f" Math.abs({th6_0} - f.theta_true[5])", timeout=90_000):
         return _latch_reason(page)
-    th6_1 = page.evaluate("window.hftc.last.theta6_hat")
-    assert np.sign(th6_1 - th6_0) == np.sign(true6_1 - true6_0)
+    th6_1, true6_2 = page.evaluate("[window.hftc.last.theta6_hat, window.hftc.last.theta_true[5]]")
+    assert abs(th6_1 - true6_2) < abs(th6_0 - true6_2)
     page.wait_for_timeout(1000)
     _shot(page, "leak")
     page.wait_for_timeout(200)
