@@ -19,7 +19,8 @@ from starlette.websockets import WebSocketDisconnect
 from hydraulic_ftc.config import load_bench
 from hydraulic_ftc.panel.api import PanelContext, append_events_to_tdms, attach
 from hydraulic_ftc.rig import protocol as pr
-from hydraulic_ftc.rig.commands import Runtime, make_app
+from hydraulic_ftc.rig.commands import Runtime
+from hydraulic_ftc.rig.server import make_app
 from hydraulic_ftc.rig.controller import ControllerChoice
 from hydraulic_ftc.rig.loop import SyncBackend
 from hydraulic_ftc.rig.settings import Limits, RigSettings

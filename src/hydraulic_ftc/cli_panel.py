@@ -29,8 +29,9 @@ def serve(
     plant_bench: Annotated[Path | None, typer.Option(
         help="virtual bench: the plant's own bench TOML (default: --bench)")] = None,
     settings: Annotated[Path | None, typer.Option(help="runtime settings TOML")] = None,
-    record_root: Annotated[Path, typer.Option(help="one recording folder per session in "
-                                                   "here")] = Path("results/rig_serve"),
+    record_root: Annotated[Path, typer.Option(
+        "--record-root", "--record", help="one recording folder per session in here "
+                                          "(YYYYmmdd-HHMMSS)")] = Path("results/rig_serve"),
     scenario: Annotated[str, typer.Option(help="initial scenario")] = "nominal",
     trajectory: Annotated[str | None, typer.Option(help="initial trajectory (name or "
                                                         "CSV)")] = None,

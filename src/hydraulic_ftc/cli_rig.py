@@ -224,8 +224,12 @@ def run(
         if rt is not None:
             rt.close()
         _stop_bench(proc, st)
+        _clean_failed(record)
         _fail(str(e))
         return
+    except BaseException:
+        _stop_bench(proc, st)
+        raise
     _stop_bench(proc, st)
     _print_summary(doc, record)
     sig = doc["run"].get("signal")
@@ -235,6 +239,18 @@ def run(
         raise typer.Exit(128 + int(getattr(_signal, sig)))
     if doc["latches"]:
         raise typer.Exit(1)
+
+
+def _clean_failed(record: Path) -> None:
+    """Bad input before the loop started: remove what this run left (the bench's log)."""
+    if record.is_dir() and not (record / "recording.parquet").exists():
+        log = record / "virtual_bench.log"
+        if log.exists():
+            log.unlink()
+        try:
+            record.rmdir()
+        except OSError:
+            pass
 
 
 def _print_summary(doc: dict, record: Path) -> None:
@@ -253,7 +269,8 @@ def _print_summary(doc: dict, record: Path) -> None:
     tm = doc["timing_us"]
     t.add_row("lateness p50 / p99 / p99.9 / max \\[us]",
               " / ".join(f"{tm['lateness'][k]:.0f}" for k in ("p50", "p99", "p99.9", "max")))
-    t.add_row("compute p50 / p99 \\[us]", f"{tm['compute']['p50']:.0f} / {tm['compute']['p99']:.0f}")
+    t.add_row("compute p50 / p99 \\[us]",
+              f"{tm['compute']['p50']:.0f} / {tm['compute']['p99']:.0f}")
     t.add_row("finished late", str(tm["finished_late"]))
     t.add_row("samples recorded / gaps",
               f"{doc['samples_recorded']} / {doc['sequence_gaps']}")
@@ -289,7 +306,7 @@ def serve(
     from rich.console import Console
 
     from hydraulic_ftc.config.scenario import load_scenario
-    from hydraulic_ftc.rig.commands import CommandServer
+    from hydraulic_ftc.rig.server import CommandServer
 
     con = Console(stderr=True)
     token = token or os.environ.get("HFTC_RIG_TOKEN")
@@ -363,8 +380,8 @@ def virtual_bench(
 def bench_control(
     op: Annotated[str, typer.Argument(help="status | fault | clear | play | reset_plant | "
                                            "shutdown")],
-    set_: Annotated[list[str] | None, typer.Option("--set", help="fault NAME=VALUE "
-                                                              "(e.g. internal_leak_mm2=1.5)")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="fault NAME=VALUE (e.g. internal_leak_mm2=1.5)")] = None,
     scenario: Annotated[str | None, typer.Option(help="play: scenario name")] = None,
     address: Annotated[str, typer.Option(help="bench HOST:PORT")] = "127.0.0.1:47010",
 ) -> None:

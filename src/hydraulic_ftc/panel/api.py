@@ -1,6 +1,6 @@
 """The panel's web side: static files and the endpoints the runtime's command API lacks.
 
-:func:`attach` takes the FastAPI app of :func:`hydraulic_ftc.rig.commands.make_app` and adds
+:func:`attach` takes the FastAPI app of :func:`hydraulic_ftc.rig.server.make_app` and adds
 
 * a **control lease** (middleware on the whole app): one client controls, others watch.
   A panel takes the lease (``POST /panel/api/lease``), renews it every few seconds and sends

@@ -2,7 +2,7 @@
 
 One process runs the 1 kHz loop (main thread, :meth:`hydraulic_ftc.rig.commands.Runtime.run`)
 and one uvicorn server (a thread) carrying the runtime's command API
-(:func:`hydraulic_ftc.rig.commands.make_app`) with the panel attached
+(:func:`hydraulic_ftc.rig.server.make_app`) with the panel attached
 (:func:`hydraulic_ftc.panel.api.attach`). With ``backend = "virtual"`` the virtual bench is
 started as a child process on free UDP ports and stopped when the server exits (Ctrl-C,
 SIGTERM). Each session records into its own folder ``RECORD_ROOT/YYYYmmdd-HHMMSS``
@@ -181,7 +181,8 @@ def serve(opt: ServeOptions, out=print) -> dict:
     from hydraulic_ftc.config import load_bench
     from hydraulic_ftc.config.scenario import load_scenario
     from hydraulic_ftc.panel.api import PanelContext, append_events_to_tdms, attach
-    from hydraulic_ftc.rig.commands import Runtime, _is_loopback, make_app
+    from hydraulic_ftc.rig.commands import Runtime
+    from hydraulic_ftc.rig.server import _is_loopback, make_app
     from hydraulic_ftc.rig.controller import ControllerChoice
 
     token = opt.token or os.environ.get("HFTC_RIG_TOKEN") or None
