@@ -20,9 +20,9 @@ from hydraulic_ftc.config import load_bench
 from hydraulic_ftc.panel.api import PanelContext, append_events_to_tdms, attach
 from hydraulic_ftc.rig import protocol as pr
 from hydraulic_ftc.rig.commands import Runtime
-from hydraulic_ftc.rig.server import make_app
 from hydraulic_ftc.rig.controller import ControllerChoice
 from hydraulic_ftc.rig.loop import SyncBackend
+from hydraulic_ftc.rig.server import make_app
 from hydraulic_ftc.rig.settings import Limits, RigSettings
 from hydraulic_ftc.rig.virtual_bench import VirtualPlant
 
@@ -278,6 +278,13 @@ def test_recordings_list_download_and_figure(panel):
     assert list_recordings(panel["ctx"]) == recs
     r = c.get("/panel/api/recordings/s1/tdms")
     assert r.status_code == 200 and len(r.content) > 10_000
+    from nptdms import TdmsFile
+
+    snap = panel["root"] / "snapshot.tdms"
+    snap.write_bytes(r.content)  # a snapshot of the file being written reads back whole
+    f = TdmsFile.read(str(snap))
+    seq = f["system"]["seq"][:]
+    assert len(seq) >= 2000 and np.all(np.diff(seq) == 1)
     r = c.get("/panel/api/recordings/s1/parquet")
     assert r.status_code == 409 and "footer" in r.json()["detail"]
     assert c.get("/panel/api/recordings/s1/events").status_code == 200

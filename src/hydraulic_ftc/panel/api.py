@@ -60,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.base import BaseHTTPMiddleware
 
@@ -436,8 +436,13 @@ def attach(app, ctx: PanelContext):
             raise HTTPException(409, "the Parquet file of the running session is completed "
                                      "(footer written) when `hftc rig serve` exits; download "
                                      "the TDMS file, which is readable while it is written")
-        return FileResponse(p, filename=f"{name}_{FILES[what]}",
-                            media_type="application/octet-stream")
+        # the files of the running session grow while they are sent: send a snapshot of a
+        # fixed length (TDMS: up to the last complete segment, so it reads back cleanly)
+        size = tdms_complete_size(p) if what == "tdms" else p.stat().st_size
+        return StreamingResponse(
+            _read_upto(p, size), media_type="application/octet-stream",
+            headers={"Content-Length": str(size),
+                     "Content-Disposition": f'attachment; filename="{name}_{FILES[what]}"'})
 
     # ---- the monitor stream ----
     @panel.websocket("/monitor")
@@ -610,6 +615,43 @@ def write_gains(rt, ctx: PanelContext, values: dict) -> Path:
     path = folder / f"gains_edit_{len(list(folder.glob('*.toml'))):03d}.toml"
     path.write_text(tomli_w.dumps(g.model_dump(exclude_none=True)), encoding="utf-8")
     return path
+
+
+def tdms_complete_size(path: Path) -> int:
+    """Bytes of ``path`` up to the end of its last complete TDMS segment.
+
+    Walks the segments' 28-byte lead-ins ("TDSm", ToC mask, version, next-segment offset,
+    raw-data offset; NI's TDMS file format) without reading any data.
+    """
+    import struct
+
+    size = Path(path).stat().st_size
+    pos = 0
+    with open(path, "rb") as fh:
+        while pos + 28 <= size:
+            fh.seek(pos)
+            lead = fh.read(28)
+            if lead[:4] != b"TDSm":
+                break
+            toc = struct.unpack("<I", lead[4:8])[0]
+            fmt = ">Q" if toc & (1 << 6) else "<Q"  # kTocBigEndian
+            nxt = struct.unpack(fmt, lead[12:20])[0]
+            end = pos + 28 + nxt
+            if nxt == 0xFFFFFFFFFFFFFFFF or end > size:  # being written
+                break
+            pos = end
+    return pos
+
+
+def _read_upto(path: Path, size: int, chunk: int = 1 << 20):
+    with open(path, "rb") as fh:
+        left = size
+        while left > 0:
+            b = fh.read(min(chunk, left))
+            if not b:
+                break
+            left -= len(b)
+            yield b
 
 
 def _is_active(ctx: PanelContext, name: str) -> bool:

@@ -182,8 +182,8 @@ def serve(opt: ServeOptions, out=print) -> dict:
     from hydraulic_ftc.config.scenario import load_scenario
     from hydraulic_ftc.panel.api import PanelContext, append_events_to_tdms, attach
     from hydraulic_ftc.rig.commands import Runtime
-    from hydraulic_ftc.rig.server import _is_loopback, make_app
     from hydraulic_ftc.rig.controller import ControllerChoice
+    from hydraulic_ftc.rig.server import _is_loopback, make_app
 
     token = opt.token or os.environ.get("HFTC_RIG_TOKEN") or None
     if not _is_loopback(opt.host) and not token:
