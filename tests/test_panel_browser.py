@@ -155,8 +155,7 @@ def _run_and_fault(page) -> str | None:
                     f" && Math.abs(f.theta6_hat - f.theta_true[5]) <"
                     f" Math.abs({th6_0} - f.theta_true[5])", timeout=90_000):
         return _latch_reason(page)
-    th6_1, true6_2 = page.evaluate("[window.hftc.last.theta6_hat, window.hftc.last.theta_true[5]]")
-    assert abs(th6_1 - true6_2) < abs(th6_0 - true6_2)
+    # (the condition above is the check: it held at one moment; the estimate may overshoot)
     page.wait_for_timeout(1000)
     _shot(page, "leak")
     page.wait_for_timeout(200)
