@@ -534,6 +534,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_rig import register as register_rig
 
     register_rig(app)
+    from hydraulic_ftc.cli_panel import register as register_panel  # after the rig group
+
+    register_panel(app)
 
 
 _register_subcommands()
