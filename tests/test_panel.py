@@ -178,11 +178,11 @@ def test_good_csv_is_selected_and_kept_in_the_session(panel):
 
 
 def test_gains_edited_with_the_toml_validation(panel):
-    from hydraulic_ftc.control.setup import load_gains
+    from hydraulic_ftc.config.iarc import load_gains
 
     c, rt = panel["client"], panel["rt"]
     g = c.get("/panel/api/gains").json()
-    assert g["values"] == load_gains("ga").model_dump(exclude={"name", "source"})
+    assert g["values"] == load_gains(rt.choice.gains).model_dump(exclude={"name", "source"})
     assert "position gain" in g["fields"]["k1_1_s"]["description"]
     bad = dict(g["values"], k1_1_s=-1.0)
     r = c.post("/panel/api/gains", headers=A, json={"values": bad})
@@ -191,7 +191,7 @@ def test_gains_edited_with_the_toml_validation(panel):
     assert r.status_code == 422 and "eps2" in r.json()["detail"]
     r = c.post("/panel/api/gains", headers=A, json={"values": dict(g["values"], typo=1.0)})
     assert r.status_code == 422 and "typo" in r.json()["detail"]
-    assert rt.choice.gains == "ga"
+    assert not rt.choice.gains.endswith(".toml")  # refused edits leave the preset
     new = dict(g["values"], k1_1_s=2 * g["values"]["k1_1_s"])
     r = c.post("/panel/api/gains", headers=A, json={"values": new})
     assert r.status_code == 200, r.text

@@ -144,7 +144,7 @@ def run(
     bench: BenchOpt = None,
     plant_bench: PlantOpt = None,
     settings: SettingsOpt = None,
-    gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "ga",
+    gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "robust",
     estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = "cutoff_4hz",
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     load_mode: Annotated[str | None, typer.Option(help="force_controller | ideal")] = None,
@@ -318,7 +318,7 @@ def serve(
         sc = load_scenario(scenario)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed, noise, record)
-        rt = _build_runtime(bench, scenario, trajectory, duration, "ga", "cutoff_4hz",
+        rt = _build_runtime(bench, scenario, trajectory, duration, "robust", "cutoff_4hz",
                             "table_9_1", None, "thesis", st, record)
         srv = CommandServer(rt, host, port, token)
         if backend == "virtual":

@@ -361,7 +361,7 @@ def attach(app, ctx: PanelContext):
     @panel.get("/api/gains")
     def gains_get():
         from hydraulic_ftc.config.iarc import Gains
-        from hydraulic_ftc.control.setup import load_gains
+        from hydraulic_ftc.config.iarc import load_gains
 
         g = call(load_gains, rt.choice.gains)
         schema = Gains.model_json_schema()["properties"]
@@ -533,7 +533,7 @@ class MonitorStream:
         err = np.where((mode == 2) | (mode == 3), rows[:, cl.COL["x_meas"]]
                        - rows[:, cl.COL["x_ref"]], np.nan)
         out["error"] = _col(err)
-        out["latch"] = ck.REASONS.get(int(rows[-1, cl.C_LATCH]), "?")
+        out["latch"] = ck.reason_text(int(rows[-1, cl.C_LATCH]))
         ctx = self.ctx
         if ctx.truth is not None and ctx.bench_status.get("faults") is not None:
             cols = {c: rows[:, cl.COL[c]] for c in

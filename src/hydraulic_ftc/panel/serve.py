@@ -43,7 +43,7 @@ class ServeOptions:
     scenario: str = "nominal"
     trajectory: str | None = None
     duration_s: float | None = None
-    gains: str = "ga"
+    gains: str = "robust"  # the campaign default (issue 10 item 2)
     estimator: str = "cutoff_4hz"
     ranges: str = "table_9_1"
     load_mode: str | None = None

@@ -82,7 +82,7 @@ class ControllerChoice:
     scenario: str = "nominal"
     trajectory: str | None = None  # None: the scenario's
     duration_s: float | None = None  # None: the scenario's
-    gains: str = "ga"
+    gains: str = "robust"  # the campaign default (issue 10 item 2)
     estimator: str = "cutoff_4hz"
     ranges: str = "table_9_1"
     load_mode: str | None = None
