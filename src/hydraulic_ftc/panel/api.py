@@ -360,8 +360,7 @@ def attach(app, ctx: PanelContext):
     # ---- gains ----
     @panel.get("/api/gains")
     def gains_get():
-        from hydraulic_ftc.config.iarc import Gains
-        from hydraulic_ftc.config.iarc import load_gains
+        from hydraulic_ftc.config.iarc import Gains, load_gains
 
         g = call(load_gains, rt.choice.gains)
         schema = Gains.model_json_schema()["properties"]
