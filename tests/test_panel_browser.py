@@ -35,9 +35,13 @@ ARTIFACTS = Path(__file__).parent / "artifacts"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
-playwright_api = pytest.importorskip("playwright.sync_api")
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(),
-                                reason=f"{CHROMIUM} missing (make browser installs it)")
+import playwright.sync_api as playwright_api  # noqa: E402 - a pinned dev dependency
+
+# `make test` installs Debian's chromium first (`make browser`): a missing browser is a broken
+# set-up, so this test fails rather than silently skipping the panel's only end-to-end check.
+if not Path(CHROMIUM).exists():
+    raise RuntimeError(f"{CHROMIUM} missing: run `make browser` (apt-get install chromium) "
+                       "or set HFTC_CHROMIUM")
 
 SETTINGS = """
 [limits]

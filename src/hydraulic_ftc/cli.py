@@ -205,7 +205,6 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
             res.meta["wall_time_s"] = wall
             files = res.save(out, plot=plot, folder=folder)
     except HftcError as e:
-        folder.release()
         _fail(str(e))
         return
     finally:  # also on an interrupt: lock and temporary folder go
@@ -418,7 +417,6 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
         wall = time.perf_counter() - t0
         files = write_report(results, opt, out, wall, folder=folder)
     except HftcError as e:
-        folder.release()
         _fail(str(e))
         return
     finally:
@@ -476,7 +474,6 @@ def _compare(opt, out, folder) -> None:
         wall = time.perf_counter() - t0
         files = write_compare(rows, opt, rec, out, wall, folder=folder)
     except HftcError as e:
-        folder.release()
         _fail(str(e))
         return
     finally:

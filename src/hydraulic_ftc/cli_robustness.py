@@ -135,7 +135,6 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
         wall = time.perf_counter() - t0
         files = rb.write_report(st, rows, folder, wall, desc)
     except HftcError as e:
-        folder.release()
         _fail(str(e))
         return
     finally:

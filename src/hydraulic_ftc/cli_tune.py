@@ -108,7 +108,6 @@ def _run_tune(problem, generations, population, seed, workers, scheduler, out, r
             result, files = tune(problem, opts, ev, out, resume=resume,
                                  progress=_progress(err, generations), folder=folder)
     except HftcError as e:
-        folder.release()
         _fail(str(e))
         return
     finally:
