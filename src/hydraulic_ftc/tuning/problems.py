@@ -262,8 +262,10 @@ def _context(scenario: str, trajectory: str | None, duration: float | None, nois
     return _Context(prep=prep, scenario=sc)
 
 
-def _run(ctx: _Context, iarc, record_every: int):
+def _run(ctx: _Context, iarc, record_every: int, model=None):
     """One run with IARC options ``iarc`` on the shared prepared problem.
+
+    ``model``: (bench, parameter vector) the controller is built from; default the plant's.
 
     Returns (result or None, status, fraction done). The arrays of the controller are
     rebuilt by the same ``iarc_arrays`` that ``prepare`` calls; nothing else differs.
@@ -274,7 +276,8 @@ def _run(ctx: _Context, iarc, record_every: int):
     opt = iarc
     if opt.initial is None:
         opt = dataclasses.replace(opt, initial=ctx.scenario.initial_estimates)
-    cp, cs = iarc_arrays(prep.bench, prep.p, prep.dt, opt)
+    cbench, cp_model = model if model is not None else (prep.bench, prep.p)
+    cp, cs = iarc_arrays(cbench, cp_model, prep.dt, opt)
     run = dataclasses.replace(prep, cp=cp, cs=cs)
     n = prep.ref.shape[0]
     try:
@@ -774,20 +777,7 @@ def _robust_context(scenario: str, trajectory: str, duration: float | None, nois
 
 def _run_robust(ctx: _RobustContext, iarc, record_every: int):
     """As :func:`_run`, but the controller arrays come from the controller's bench."""
-    from hydraulic_ftc.sim.simulate import iarc_arrays, run_prepared
-
-    prep = ctx.prep
-    opt = iarc
-    if opt.initial is None:
-        opt = dataclasses.replace(opt, initial=ctx.scenario.initial_estimates)
-    cp, cs = iarc_arrays(ctx.cbench, ctx.cp_plant, prep.dt, opt)
-    run = dataclasses.replace(prep, cp=cp, cs=cs)
-    n = prep.ref.shape[0]
-    try:
-        res = run_prepared(run, record_every=record_every, allow_abort=True)
-    except SimulationError:
-        return None, "non-finite", 0.0
-    return res, res.meta["status"], res.meta["samples_done"] / n
+    return _run(ctx, iarc, record_every, model=(ctx.cbench, ctx.cp_plant))
 
 
 @dataclass(frozen=True)
