@@ -166,6 +166,11 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
         for c in ("p1", "p2", "p3", "p4"):
             m[c] = d[f"{c}_meas"][moving]
         tr = tracking_summary(m)
+        # robust to the few periods a loaded machine stalls the loop (the bench watchdog
+        # then closes the valves and the RMS grows with the stall's length, not the law)
+        ae = 1e3 * np.abs(m["x"] - m["x_ref"])
+        tr["median_abs_position_error_mm"] = float(np.median(ae))
+        tr["p95_abs_position_error_mm"] = float(np.percentile(ae, 95))
         tr["position_is_true"] = have_truth
         tr["pressures_are_measured"] = True
         tr["trajectory_samples"] = int(np.count_nonzero(moving))
