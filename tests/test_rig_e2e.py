@@ -71,10 +71,11 @@ def test_rig_run_end_to_end(tmp_path):
     tr = doc["tracking"]
     assert tr["position_is_true"] and tr["trajectory_completed_s"] == pytest.approx(8.0)
     # It tracks. The reference is a 35 mm sine (RMS 24.7 mm); the simulator's nominal sine
-    # (hftc simulate, 8 s) gives RMS 0.153 mm, median |e| 0.145 mm. A loop stalled by a loaded machine for 100 ms
-    # lets the bench watchdog close the valves, which adds up to v_ref * 100 ms = 11 mm for a
-    # moment: measured in CI, RMS 1.07 mm with median 0.15 mm. So the median carries the
-    # tight bound and the RMS a loose one that an untracked or unstable loop still fails.
+    # (hftc simulate, 8 s) gives RMS 0.153 mm, median |e| 0.145 mm. A loop stalled by a
+    # loaded machine for 100 ms lets the bench watchdog close the valves, which adds up to
+    # v_ref * 100 ms = 11 mm for a moment: measured in CI, RMS 1.07 mm with median 0.15 mm.
+    # So the median carries the tight bound and the RMS a loose one that an untracked or
+    # unstable loop still fails.
     assert tr["median_abs_position_error_mm"] < 0.4
     assert tr["rms_position_error_mm"] < 3.0
     # the measurements came over UDP from the bench process, commands went back
