@@ -20,7 +20,16 @@ Measured:
 4. its RMS position error against ``hftc simulate`` (same scenario, seed, duration);
 5. with ``--leakage``: the same for the leakage scenario (50 s);
 6. the bench watchdog: periods from the last command to the first measurement reporting the
-   valves closed (the runtime "killed").
+   valves closed (the runtime "killed");
+7. with ``--compare-writers S``: only the recorder's writer process against a writer thread
+   (``[recording] writer``), S seconds of the nominal run each, each beside its own floor
+   loop; written into the ``rig`` entry as ``writer_comparison`` (the rest is kept).
+
+The tracking figure on the virtual bench is given twice: over the whole run, and over the
+samples "undisturbed" by the machine, i.e. with no bench-watchdog closure, bench stall or
+wake-up later than 3 ms in the preceding 0.5 s (on this shared VM the scheduler stalls
+the processes now and then; the bench watchdog then closes the valves as it must, and the
+RMS grows with the stall, not with the controller).
 
 The runs use latch thresholds wider than the defaults (late / lost / command-limit counts), so
 a stall of this shared VM does not end a 10-minute measurement; what the defaults would have
@@ -169,10 +178,30 @@ def step_timing(seconds: float = 20.0) -> dict:
             "how": "perf_counter_ns around each call from Python, 20 s sine replay, one core"}
 
 
-def rig_run(scenario: str, duration: float, out: Path, floor: bool) -> dict:
+def undisturbed_tracking(d: dict, window_s: float = 0.5, late_s: float = 3e-3) -> dict:
+    """RMS position error over the samples with no watchdog / stall / late wake-up in the
+    preceding ``window_s`` (see the module text)."""
+    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
+    e = (d["x"] - d["x_ref"]) * 1e3
+    h = d["health"].astype(int)
+    bad = ((h & 2) > 0) | ((h & 4) > 0) | (d["lateness"] > late_s)
+    n = int(round(window_s * 1000))
+    cs = np.cumsum(bad)
+    prev = np.concatenate([np.zeros(n), cs[:-n]])
+    ok = m & ((cs - prev) == 0)
+    return {"rms_mm": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None,
+            "fraction_of_trajectory": float(ok.sum() / max(m.sum(), 1)),
+            "rms_disturbed_mm": float(np.sqrt(np.mean(e[m & ~ok] ** 2))) if (m & ~ok).any()
+            else None,
+            "rule": f"no bench watchdog, bench stall or wake-up > {late_s * 1e3:g} ms in the "
+                    f"preceding {window_s:g} s"}
+
+
+def rig_run(scenario: str, duration: float, out: Path, floor: bool, writer: str = "process",
+            simulate: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     st = out / "settings.toml"
-    st.write_text(SETTINGS)
+    st.write_text(SETTINGS + f'\n[recording]\nwriter = "{writer}"\n')
     env = dict(os.environ)
     env["PYTHONPATH"] = str(HERE.parent / "src") + os.pathsep + env.get("PYTHONPATH", "")
     fl = None
@@ -193,8 +222,10 @@ def rig_run(scenario: str, duration: float, out: Path, floor: bool) -> dict:
         if k in summ}}
     from hydraulic_ftc.rig.recorder import read_parquet
 
-    d = read_parquet(out / "run" / "recording.parquet", ["lateness", "seq"])
+    d = read_parquet(out / "run" / "recording.parquet",
+                     ["lateness", "seq", "mode", "traj_t", "x", "x_ref", "health"])
     n = len(d["seq"])
+    res["writer"] = writer
     res["misses_over_1_period_per_minute"] = float(
         np.count_nonzero(d["lateness"] > 1e-3) / (n / 6e4))
     log = (out / "run" / "virtual_bench.log").read_text().strip().splitlines()
@@ -203,14 +234,22 @@ def rig_run(scenario: str, duration: float, out: Path, floor: bool) -> dict:
     if fl is not None:
         fl.wait()
         res["floor_sleep_then_spin"] = json.loads((out / "floor.json").read_text())
+        fp99 = res["floor_sleep_then_spin"]["lateness_us"]["p99"]
+        res["lateness_p99_over_floor_p99"] = summ["timing_us"]["lateness"]["p99"] / fp99
+    und = undisturbed_tracking(d)
+    if not simulate:
+        return res
     import hydraulic_ftc as hf
     from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
 
     sim = hf.simulate(controller="iarc", scenario=scenario, duration=duration,
                       iarc=iarc_options(CampaignOptions())).summary()
     rr = summ.get("tracking", {}).get("rms_position_error_mm", float("nan"))
-    res["tracking_rms_mm"] = {"virtual_bench": rr, "simulator": sim["rms_position_error_mm"],
-                              "ratio": rr / sim["rms_position_error_mm"]}
+    sr = sim["rms_position_error_mm"]
+    res["tracking_rms_mm"] = {"virtual_bench": rr, "simulator": sr, "ratio": rr / sr,
+                              "virtual_bench_undisturbed": und,
+                              "undisturbed_ratio": None if und["rms_mm"] is None
+                              else und["rms_mm"] / sr}
     res["tracking_max_mm"] = {"virtual_bench": summ.get("tracking", {}).get(
         "max_position_error_mm"), "simulator": sim["max_position_error_mm"]}
     return res
@@ -272,6 +311,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--leakage", action="store_true")
+    ap.add_argument("--compare-writers", type=float, default=None, metavar="S")
     ap.add_argument("--floor", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--floor-out", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -279,6 +319,22 @@ def main() -> None:
         floor_loop(a.floor, a.floor_out, 50, 150.0)
         return
     t0 = time.time()
+    if a.compare_writers is not None:
+        cmp = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+               "machine": machine(), "duration_s": a.compare_writers}
+        for w in ("thread", "process"):
+            print(f"writer {w}: rig run nominal {a.compare_writers} s ...", flush=True)
+            r = rig_run("nominal", a.compare_writers, HERE / "rig" / f"writer_{w}", floor=True,
+                        writer=w, simulate=False)
+            cmp[w] = {k: r[k] for k in ("exit_code", "misses_over_1_period_per_minute",
+                                        "floor_sleep_then_spin", "lateness_p99_over_floor_p99")}
+            cmp[w]["timing_us"] = r["summary"]["timing_us"]
+            print(json.dumps(cmp[w], indent=1), flush=True)
+        data = json.loads((HERE / "results.json").read_text())
+        rig = data.get("rig", {})
+        rig["writer_comparison"] = cmp
+        merge_results("rig", rig)
+        return
     entry = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
              "machine": machine()}
     print("watchdog reaction ...", flush=True)

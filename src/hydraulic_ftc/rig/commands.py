@@ -65,8 +65,9 @@ class Runtime:
         rs = self.settings.recording
         self.meta = {"bench": self.bench.name, "sample_period_s": dt,
                      "controller": self.controller.meta, "settings": self.settings.model_dump()}
+        writer = rs.writer if record_dir is not None and not recorder_keep else "thread"
         self.recorder = Recorder(record_dir, cap, rs.flush_s, rs.tdms, rs.parquet, self.meta,
-                                 keep=recorder_keep)
+                                 keep=recorder_keep, writer=writer)
         self.loop = RigLoop(self.bench, self.settings, self.backend, self.controller,
                             self.recorder, clock=clock)
         self.lock = threading.Lock()

@@ -11,6 +11,7 @@ up to ~10 ms now and then (docs/rig.md, bench/results.json): on a real-time OS u
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -83,6 +84,9 @@ class Recording(_Strict):
     flush_s: float = Field(0.25, gt=0, description="writer wake-up period [s]")
     tdms: bool = True
     parquet: bool = True
+    writer: Literal["process", "thread"] = Field(
+        "process", description="where the ring is written to the files: a writer process "
+                               "(never holds the loop's GIL) or a thread of the runtime")
 
 
 class RigSettings(_Strict):
