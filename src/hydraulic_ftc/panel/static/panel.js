@@ -41,6 +41,7 @@ const S = {
   status: null, state: null, holder: false, frames: 0, draws: 0, lastDraw: 0,
   dirty: false, buf: null, rateT0: performance.now(), rateDraws: 0, rateFrames: 0,
   nEvents: 0, ws: null, last: null, presetsLoaded: false, gainsLoadedFor: null,
+  drawMsSum: 0, drawCount: 0, drawMsMax: 0, drawMsAvg: 0, lastDrawTs: 0,
 };
 window.hftc = S;  // for tests and curious operators
 
@@ -436,14 +437,23 @@ function buildCharts() {
 
 function draw() {
   const now = performance.now();
+  if (drawCharts(now)) {
+    const ms = performance.now() - now;  // main-thread time of one redraw of every chart
+    S.drawMsSum += ms; S.drawCount++;
+    S.drawMsMax = Math.max(S.drawMsMax, ms);
+    S.drawMsAvg = S.drawMsAvg ? 0.95 * S.drawMsAvg + 0.05 * ms : ms;
+  }
+}
+
+function drawCharts(now) {
   if (now - S.rateT0 > 2000) {
     const dt = (now - S.rateT0) / 1000;
     S.rateHz = (S.draws - S.rateDraws) / dt;
     S.frameHz = (S.frames - S.rateFrames) / dt;
-    $("rate").textContent = `plots ${S.rateHz.toFixed(0)} Hz from ${S.frameHz.toFixed(0)} Hz monitor frames`;
+    $("rate").textContent = `plots ${S.rateHz.toFixed(0)} Hz from ${S.frameHz.toFixed(0)} Hz monitor frames (redraw ${S.drawMsAvg.toFixed(1)} ms)`;
     S.rateT0 = now; S.rateDraws = S.draws; S.rateFrames = S.frames;
   }
-  if (!S.dirty) return;
+  if (!S.dirty) return false;
   S.dirty = false;
   const b = S.buf;
   const tEnd = b.t[b.t.length - 1];
@@ -460,6 +470,7 @@ function draw() {
   S.draws++;
   S.lastDraw = now;
   readouts();
+  return true;
 }
 
 function readouts() {
