@@ -485,7 +485,7 @@ async def _json(request) -> dict:
 
 
 MONITOR_RATE_HZ = 100  # samples per second in the stream (E.1.1)
-BATCHES_PER_S = 25  # the 100 Hz samples go out in 25 messages per second
+BATCHES_PER_S = 50  # the 100 Hz samples go out in 50 messages per second
 
 
 def _col(a: np.ndarray) -> list:

@@ -34,7 +34,9 @@ const THETA = [
 ];
 const WINDOW_S = 10;      // plotted history
 const MAX_FRAMES = 1200;  // 100 Hz frames kept
-const DRAW_MS = 1000 / Math.min(60, Math.max(1, Number(params.get("fps")) || 25));  // redraw (?fps=N, default 25 Hz)
+// redraw at most every DRAW_MS (?fps=N, default 30 Hz), soon after new frames arrive: a
+// fixed-rate timer beside the 50 Hz batches would beat with them and skip redraws
+const DRAW_MS = 1000 / Math.min(60, Math.max(1, Number(params.get("fps")) || 30));
 const PLOT_EVERY = 2;     // plot every 2nd 100 Hz frame (50 points per second of history)
 
 const S = {
@@ -382,6 +384,13 @@ function onFrame(f) {
     push(B.tt[i], tv === null || tv === undefined ? null : tv * THETA[i][1]);
   }
   S.dirty = true;
+  scheduleDraw();
+}
+
+function scheduleDraw() {
+  if (S.drawTimer) return;
+  const wait = Math.max(0, S.lastDraw + DRAW_MS - performance.now());
+  S.drawTimer = setTimeout(() => { S.drawTimer = null; draw(); }, wait);
 }
 
 function connect() {
@@ -570,4 +579,4 @@ setInterval(timing, 1000);
 setInterval(events, 1000);
 setInterval(recordings, 5000);
 setInterval(() => { if (S.holder) lease(); }, 3000);
-setInterval(draw, DRAW_MS);
+setInterval(draw, 1000);  // the rate readout, also when no frames arrive
