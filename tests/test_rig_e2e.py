@@ -168,3 +168,39 @@ def test_bench_watchdog_closes_valves_when_commands_stop():
         th.join(timeout=10)
         rx.close()
         tx.close()
+
+
+def test_a_runtime_never_takes_or_stops_another_runs_bench():
+    """Found by running two `hftc rig run` at once on the default ports: the second saw the
+    first's bench answer, used it, and shut it down at its end (the first run then latched
+    "lost datagrams"). Now a spawned bench must answer with its own pid, a foreign one is
+    refused by name, and it is never sent a shutdown."""
+    from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.rig.bench_process import stop_bench, wait_bench
+    from hydraulic_ftc.rig.virtual_bench import control
+
+    bport, rport = free_udp_port(), free_udp_port()
+    srv, th = _serve_bench(bport, ("127.0.0.1", rport))  # "another run's" bench
+    ours = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        addr = ("127.0.0.1", bport)
+        assert control({"op": "status"}, addr)["pid"] == os.getpid()
+        with pytest.raises(ConfigError, match="another virtual bench"):
+            wait_bench(ours, addr, timeout_s=10)
+        stop_bench(ours, addr)  # stops our child ...
+        assert ours.poll() is not None
+        assert srv.running and control({"op": "status"}, addr)["pid"] == os.getpid()  # ... only
+        # and the CLI picks private ports for a bench it spawns
+        from hydraulic_ftc.cli_rig import _settings
+        from hydraulic_ftc.rig.settings import Link
+
+        st = _settings(None, None, None, False, spawn=True)
+        assert st.link.bench_port != Link().bench_port
+        assert st.link.listen_port != Link().listen_port
+        assert _settings(None, 50001, None, False, spawn=True).link.bench_port == 50001
+        assert _settings(None, None, None, False).link.bench_port == Link().bench_port
+    finally:
+        if ours.poll() is None:
+            ours.kill()
+        control({"op": "shutdown"}, ("127.0.0.1", bport))
+        th.join(timeout=10)

@@ -40,10 +40,15 @@ def _hostport(s: str, name: str) -> tuple[str, int]:
         raise ConfigError(f"{name}: expected HOST:PORT, got {s!r}") from None
 
 
-def _settings(path, bench_port, listen_port, no_noise, bench_host=None):
-    from hydraulic_ftc.rig.settings import load_settings
+def _settings(path, bench_port, listen_port, no_noise, bench_host=None, spawn=False):
+    from hydraulic_ftc.rig.settings import Link, load_settings
 
     st = load_settings(path)
+    if spawn:  # a bench of our own: private ports, unless given (another run may hold them)
+        if bench_port is None and st.link.bench_port == Link().bench_port:
+            bench_port = free_udp_port()
+        if listen_port is None and st.link.listen_port == Link().listen_port:
+            listen_port = free_udp_port()
     link = st.link.model_copy(update={k: v for k, v in (
         ("bench_port", bench_port), ("listen_port", listen_port),
         ("bench_host", bench_host)) if v is not None})
@@ -77,35 +82,16 @@ def _spawn_bench(plant: Path | None, bench: Path | None, st, seed: int, noise: b
 
 
 def _stop_bench(proc: subprocess.Popen | None, st) -> None:
-    if proc is None:
-        return
-    from hydraulic_ftc.rig.virtual_bench import control
+    from hydraulic_ftc.rig.bench_process import stop_bench
 
-    try:
-        control({"op": "shutdown"}, (st.link.bench_host, st.link.bench_port), timeout_s=1.0)
-    except HftcError:
-        pass
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.terminate()
-        proc.wait(timeout=5)
+    stop_bench(proc, (st.link.bench_host, st.link.bench_port))
 
 
 def _wait_bench(st, proc, timeout_s=60.0) -> dict:
     """Until the spawned bench answers (it compiles the plant on a cold cache first)."""
-    from hydraulic_ftc.rig.virtual_bench import control
+    from hydraulic_ftc.rig.bench_process import wait_bench
 
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if proc is not None and proc.poll() is not None:
-            raise ConfigError(f"the virtual bench exited with code {proc.returncode} "
-                              "(see virtual_bench.log)")
-        try:
-            return control({"op": "status"}, (st.link.bench_host, st.link.bench_port), 0.5)
-        except HftcError:
-            time.sleep(0.2)
-    raise ConfigError("the virtual bench did not answer within 60 s")
+    return wait_bench(proc, (st.link.bench_host, st.link.bench_port), timeout_s)
 
 
 def _build_runtime(bench, scenario, trajectory, duration, gains, estimator, ranges, load_mode,
@@ -177,7 +163,8 @@ def run(
     try:
         if backend not in ("virtual", "udp"):
             raise ConfigError("backend: one of virtual, udp")
-        st = _settings(settings, bench_port, listen_port, not noise, bench_host)
+        st = _settings(settings, bench_port, listen_port, not noise, bench_host,
+                       spawn=backend == "virtual")
         sc = load_scenario(scenario)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed if seed is None else seed,
@@ -314,7 +301,8 @@ def serve(
     try:
         if backend not in ("virtual", "udp"):
             raise ConfigError("backend: one of virtual, udp")
-        st = _settings(settings, bench_port, listen_port, not noise)
+        st = _settings(settings, bench_port, listen_port, not noise,
+                       spawn=backend == "virtual")
         sc = load_scenario(scenario)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed, noise, record)

@@ -110,37 +110,15 @@ def _spawn_bench(opt: ServeOptions, st, seed: int, log_path: Path) -> subprocess
 
 
 def _stop_bench(proc: subprocess.Popen | None, addr) -> None:
-    if proc is None or proc.poll() is not None:
-        return
-    from hydraulic_ftc.rig.virtual_bench import control
+    from hydraulic_ftc.rig.bench_process import stop_bench
 
-    try:
-        control({"op": "shutdown"}, addr, timeout_s=1.0)
-    except HftcError:
-        pass
-    for action in (None, proc.terminate, proc.kill):
-        if action is not None:
-            action()
-        try:
-            proc.wait(timeout=3)
-            return
-        except subprocess.TimeoutExpired:
-            continue
+    stop_bench(proc, addr)
 
 
 def _wait_bench(proc: subprocess.Popen, addr, log_path: Path, timeout_s: float = 120.0):
-    from hydraulic_ftc.rig.virtual_bench import control
+    from hydraulic_ftc.rig.bench_process import wait_bench
 
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            tail = log_path.read_text(errors="replace")[-2000:] if log_path.is_file() else ""
-            raise ConfigError(f"the virtual bench exited with code {proc.returncode}: {tail}")
-        try:
-            return control({"op": "status"}, addr, 0.5)
-        except HftcError:
-            time.sleep(0.2)
-    raise ConfigError(f"the virtual bench did not answer within {timeout_s:.0f} s")
+    return wait_bench(proc, addr, timeout_s, log_path)
 
 
 class _Server:

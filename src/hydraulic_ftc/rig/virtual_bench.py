@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 import threading
 import time
@@ -276,7 +277,8 @@ class BenchServer:
     def _op(self, op, req) -> dict:
         pl = self.plant
         if op == "status":
-            return {"plant_time_s": pl.ticks * pl.dt, "ticks": pl.ticks, "stalls": self.stalls,
+            return {"pid": os.getpid(), "plant_time_s": pl.ticks * pl.dt, "ticks": pl.ticks,
+                    "stalls": self.stalls,
                     "skipped_periods": self.skipped, "watchdog_trips": self.watchdog_trips,
                     "watchdog_active": not self._cmd_alive(), "last_cmd_seq": self.last_cmd_seq,
                     "faults": pl.faults_now(), "playing": self.play is not None,
