@@ -6,6 +6,8 @@
   advanced at every plant sub-step, noise added after the lag;
 * position and velocity are sampled without lag (their 0.5 ms rise time is below the 1 ms
   sample period, ch. 11 intro);
+* no velocity sensor (``velocity_sensor = false``): the velocity channel is NaN; a sensor
+  failing during a run (scenario ``sensor_faults``) reads 0 or NaN from then on;
 * optional velocity from position: s / ((s/w1 + 1)(s/w2 + 1)) on the noisy position,
   discretised with scipy (Tustin) at the sample rate (E.2.1, corners 15 and 5 Hz).
 """
@@ -23,7 +25,9 @@ from hydraulic_ftc.physics import indices as ix
 # sensor parameter vector for the compiled code
 SP_ALPHA = 0  # per-sub-step lag factor 1 - exp(-h / tau) (1 = no lag)
 SP_VEL_FROM_POS = 1  # 1.0: velocity from differentiated position
-N_SP = 2
+SP_VEL_SENSOR = 2  # 1.0: a velocity sensor is fitted (0: y_vel = NaN, no measurement)
+SP_VEL_FAILED = 3  # what a failed velocity sensor reads (0.0 or NaN); see measure
+N_SP = 4
 
 
 def velocity_differentiator(corners_hz, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -39,6 +43,8 @@ def sensor_vector(sp, substep: float) -> np.ndarray:
     v = np.zeros(N_SP)
     v[SP_ALPHA] = 1.0 if sp.pressure_tau <= 0 else 1.0 - math.exp(-substep / sp.pressure_tau)
     v[SP_VEL_FROM_POS] = 1.0 if sp.velocity_from_position else 0.0
+    v[SP_VEL_SENSOR] = 1.0 if sp.velocity_sensor else 0.0
+    v[SP_VEL_FAILED] = 0.0
     return v
 
 
@@ -78,8 +84,12 @@ def measure(s, lag, noise_k, sp, vb, va, zv, y):
     y[ix.Y_POS] = s[ix.X_POS] + noise_k[ix.Y_POS]
     if sp[SP_VEL_FROM_POS] > 0.5:
         y[ix.Y_VEL] = iir_step(vb, va, zv, y[ix.Y_POS])
-    else:
+    elif sp[SP_VEL_SENSOR] < 0.5:
+        y[ix.Y_VEL] = np.nan  # no velocity sensor
+    elif np.isfinite(noise_k[ix.Y_VEL]):
         y[ix.Y_VEL] = s[ix.X_VEL] + noise_k[ix.Y_VEL]
+    else:  # a NaN noise sample marks a failed sensor (scenario sensor_faults)
+        y[ix.Y_VEL] = sp[SP_VEL_FAILED]
     y[ix.Y_P1] = lag[0] + noise_k[ix.Y_P1]
     y[ix.Y_P2] = lag[1] + noise_k[ix.Y_P2]
     y[ix.Y_P3] = lag[2] + noise_k[ix.Y_P3]

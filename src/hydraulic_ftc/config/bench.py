@@ -159,6 +159,11 @@ class Sensors(_Strict):
         ge=0, le=1e4, description="10-90 % rise time of the pressure sensor lag [ms] (10)"
     )
     control_delay_samples: int = Field(ge=0, le=10, description="command delay [samples] (10)")
+    velocity_sensor: bool = Field(
+        default=True,
+        description="the bench measures the rod velocity; false: the controller uses the "
+                    "state observer's estimate (issue 13, docs/velocity_estimation.md)",
+    )
     velocity_from_position: bool = Field(
         description="derive velocity from filtered, differentiated position (E.2.1)"
     )

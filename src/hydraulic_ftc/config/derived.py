@@ -134,6 +134,7 @@ class SensorParams:
     pressure_tau: float  # first-order lag time constant [s]; 0 = no lag
     delay_samples: int
     velocity_from_position: bool
+    velocity_sensor: bool
     velocity_filter_b: np.ndarray  # discrete differentiating filter x -> v
     velocity_filter_a: np.ndarray
 
@@ -162,6 +163,7 @@ def sensor_params(bench: Bench) -> SensorParams:
         pressure_tau=pressure_time_constant(s.pressure_rise_time_ms * 1e-3),
         delay_samples=s.control_delay_samples,
         velocity_from_position=s.velocity_from_position,
+        velocity_sensor=s.velocity_sensor,
         velocity_filter_b=b,
         velocity_filter_a=a,
     )

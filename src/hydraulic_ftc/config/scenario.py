@@ -68,6 +68,17 @@ MISMATCH_FIELDS = {
 }
 
 
+class SensorFaults(BaseModel):
+    """Sensor failures during a run (issue 13): from ``velocity_fails_at_s`` on, the velocity
+    sensor reads 0 (a dead sensor / broken cable: 0 V) or NaN (the acquisition flags it)."""
+
+    model_config = STRICT
+
+    velocity_fails_at_s: float = Field(gt=0, description="time the velocity sensor fails [s]")
+    velocity_failed_reads: Literal["zero", "nan"] = Field(
+        default="zero", description="what the failed sensor reads from then on")
+
+
 def _factor(desc: str):
     return Field(default=1.0, gt=0, le=10, description=desc)
 
@@ -136,6 +147,7 @@ class Scenario(BaseModel):
     signals: Signals = Signals()
     # the plant relative to the controller's bench (None: the plant is that bench)
     mismatch: Mismatch | None = None
+    sensor_faults: SensorFaults | None = None
     thesis_reference: str = ""
 
     @model_validator(mode="after")

@@ -36,6 +36,7 @@ from hydraulic_ftc.control import baseline as bl
 from hydraulic_ftc.control import force
 from hydraulic_ftc.control import iarc_controller as ic
 from hydraulic_ftc.control import iarc_estimator as est
+from hydraulic_ftc.control import state_observer as obs
 from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.control.baseline import BaselineGains, baseline_params
 from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, control_step
@@ -217,6 +218,7 @@ def build(settings: ControllerSettings) -> Params:
 
 def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: float):
     """(cp, cs0) of :func:`hydraulic_ftc.control.iarc_controller.iarc_step`."""
+    opt = pipeline_options(opt)
     s = opt.settings
     cp = ic.PARAMS.zeros()
     lp = law_params(s, p)
@@ -247,8 +249,29 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: 
         bad = [i for i in range(7) if not lo[i] <= theta0[i] <= hi[i]]
         raise ConfigError(f"initial estimates outside the parameter ranges: theta{bad}")
     cs[ic.S_THETA:ic.S_THETA + 7] = theta0
+    cp[ic.P_OBS:ic.P_OBS + obs.N_OP] = obs.params(opt.observer, bench, theta0, dt)
     est.set_initial(cp[ic.P_EST:ic.P_EST + est.N_EP], cs[ic.S_EST:ic.S_EST + est.N_ES], theta0)
     return cp, cs
+
+
+def pipeline_options(opt: IarcOptions) -> IarcOptions:
+    """``opt`` with the observer preset's filter overrides applied (the ch. 12.1 rig
+    pipeline sets the law's filters to 1 Hz and the estimator's to 15 Hz)."""
+    from dataclasses import replace
+
+    from hydraulic_ftc.config.estimator import load_estimator
+    from hydraulic_ftc.config.observer import load_observer
+
+    o = load_observer(opt.observer)
+    upd = {k: v for k, v in (("input_filter_hz", o.law_input_filter_hz),
+                             ("pressure_filter_hz", o.law_pressure_filter_hz)) if v is not None}
+    out = replace(opt, observer=o)
+    if upd:
+        out = replace(out, settings=opt.settings.model_copy(update=upd))
+    if o.estimator_cutoff_hz is not None:
+        e = opt.estimator if opt.estimator is not None else load_estimator()
+        out = replace(out, estimator=e.model_copy(update={"cutoff_hz": o.estimator_cutoff_hz}))
+    return out
 
 
 def _first_order(name: str, fc: float, dt: float):
@@ -265,6 +288,8 @@ def describe(opt: IarcOptions, cp: np.ndarray) -> dict:
     """The IARC settings and derived gains for a run's metadata."""
     from hydraulic_ftc.control.iarc import IP_H2, IP_H3
 
+    opt = pipeline_options(opt)
+
     return {
         "gains": json.loads(opt.settings.gains.model_dump_json()),
         "ranges": opt.settings.bounds.name,
@@ -277,6 +302,8 @@ def describe(opt: IarcOptions, cp: np.ndarray) -> dict:
         "force_controller": opt.force_controller.as_dict(),
         "force_c2d": opt.force_c2d,
         "load_feedforward_gain": float(cp[ic.P_KFF]),
+        "observer": obs.describe(opt.observer),
+        "velocity_sensor": bool(cp[ic.P_OBS + obs.O_VS] > 0.5),
     }
 
 

@@ -7,6 +7,9 @@ Per sample:
    measured load force, plus velocity feed-forward (:mod:`hydraulic_ftc.control.force`);
    in "ideal load" mode the emulation is applied to the plant directly and the load valve
    only follows (force reference 0);
+1b. the state observer (:mod:`hydraulic_ftc.control.state_observer`) gives the measurement
+   the law and the estimator work on: y itself with a healthy velocity sensor, else the
+   model-based estimate of position and velocity (issue 13);
 2. the estimator (ch. 7.2) updates theta_hat from the raw measurements and the previous
    command (:mod:`hydraulic_ftc.control.iarc_estimator`);
 3. the measured inputs of the law are low-pass filtered (15 Hz first order, ch. 11.2);
@@ -24,6 +27,7 @@ from __future__ import annotations
 from numba import njit
 
 from hydraulic_ftc.control import iarc_estimator as est
+from hydraulic_ftc.control import state_observer as obs
 from hydraulic_ftc.control.force import force_step, reference_force
 from hydraulic_ftc.control.iarc import (
     LAW_OUT,
@@ -56,6 +60,7 @@ DIAG_NAMES = (
     ("dalpha2c", "N/s"), ("f_ref_load", "N"), ("estimator_active", "-"),
     ("eps1", "N"), ("eps2", "m2/s"), ("eps3", "m2/s"),
     ("x_filt", "m"), ("x_ref_filt", "m"),
+    *obs.OUT_NAMES,  # the state observer (issue 13)
 )
 N_DIAG = len(DIAG_NAMES)
 D_THETA = 0
@@ -64,6 +69,8 @@ D_F_REF = 13
 D_ACTIVE = 14
 D_EPS = 15
 D_XF = 18
+D_OBS = 20
+assert DIAG_NAMES[D_OBS][0] == "x_hat" and DIAG_NAMES[D_XF][0] == "x_filt"
 
 # --- parameters, state and scratch: declared once, offsets generated --------------------------
 N_LOAD = 5  # force controller: 5 + 5 coefficients (padded)
@@ -82,6 +89,7 @@ PARAMS = Layout("iarc_params", [
     Field("a4", 1, "m2", "load cylinder rod-side area"),
     Field("est_on", 1, "flag", "1: estimator runs; 0: theta_hat held"),
     Field("est", est.N_EP, "-", "estimator parameters", sub=est.PARAMS),
+    Field("obs", obs.N_OP, "-", "state observer parameters", sub=obs.PARAMS),
 ])
 STATE = Layout("iarc_state", [
     Field("in_filt", 6, "SI", "input filter states: x, v, p1, p2, ps, pt"),
@@ -92,12 +100,15 @@ STATE = Layout("iarc_state", [
     Field("load_z", N_LOAD - 1, "-", "force controller state"),
     Field("initialised", 1, "flag", "0 until the first sample initialised the filters"),
     Field("est", est.N_ES, "-", "estimator state", sub=est.STATE),
+    Field("obs", obs.N_OS, "-", "state observer state", sub=obs.STATE),
 ])
 SCRATCH = Layout("iarc_scratch", [
     Field("filt", 6, "SI", "filtered inputs of the law"),
     Field("ref", 4, "SI", "(filtered) reference of the law"),
     Field("law", N_LO, "-", "law outputs", sub=LAW_OUT),
     Field("est", est.N_EW, "-", "estimator scratch", sub=est.SCRATCH),
+    Field("y_law", ix.N_MEAS, "SI", "measurement the law's filters get (observer output)"),
+    Field("y_est", ix.N_MEAS, "SI", "measurement the ch. 7.2 estimator gets"),
 ])
 N_CP = PARAMS.size
 N_CS = STATE.size
@@ -116,6 +127,7 @@ P_A3 = PARAMS.offset("a3")
 P_A4 = PARAMS.offset("a4")
 P_EST_ON = PARAMS.offset("est_on")
 P_EST = PARAMS.offset("est")
+P_OBS = PARAMS.offset("obs")
 S_IN = STATE.offset("in_filt")
 S_REFF = STATE.offset("ref_filt")
 S_THETA = STATE.offset("theta")
@@ -124,10 +136,13 @@ S_UPREV = STATE.offset("u_prev")
 S_LOADZ = STATE.offset("load_z")
 S_INIT = STATE.offset("initialised")
 S_EST = STATE.offset("est")
+S_OBS = STATE.offset("obs")
 W_FILT = SCRATCH.offset("filt")
 W_REF = SCRATCH.offset("ref")
 W_LAW = SCRATCH.offset("law")
 W_EST = SCRATCH.offset("est")
+W_YL = SCRATCH.offset("y_law")
+W_YE = SCRATCH.offset("y_est")
 
 
 IN_CHANNELS = (ix.Y_POS, ix.Y_VEL, ix.Y_P1, ix.Y_P2, ix.Y_PS, ix.Y_PT)
@@ -143,12 +158,20 @@ def init_filters(cp, cs, cw, y, r):
     ep = cp[P_EST:P_EST + est.N_EP]
     es = cs[S_EST:S_EST + est.N_ES]
     ew = cw[W_EST:W_EST + est.N_EW]
+    op = cp[P_OBS:P_OBS + obs.N_OP]
+    os = cs[S_OBS:S_OBS + obs.N_OS]
+    ym = cw[W_YL:W_YL + ix.N_MEAS]
+    obs.init_state(op, os, y, lp)
+    for i in range(ix.N_MEAS):
+        ym[i] = y[i]
+    if op[obs.O_VS] < 0.5:  # no velocity sensor: start at rest
+        ym[ix.Y_VEL] = 0.0
     for i in range(6):
         b0 = b_in[0] if i < 2 else b_pr[0]
-        cs[S_IN + i] = (1.0 - b0) * y[IN_CHANNELS[i]]
+        cs[S_IN + i] = (1.0 - b0) * ym[IN_CHANNELS[i]]
     for i in range(4):
         cs[S_REFF + i] = (1.0 - b_in[0]) * r[i]
-    est.init_state(ep, es, ew, y, lp)
+    est.init_state(ep, es, ew, ym, lp)
     cs[S_INIT] = 1.0
 
 
@@ -171,12 +194,19 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     f_load = y[ix.Y_P3] * cp[P_A3] - y[ix.Y_P4] * cp[P_A4]
     u[1] = force_step(cp[P_LOAD_B:P_LOAD_B + N_LOAD], cp[P_LOAD_A:P_LOAD_A + N_LOAD],
                       cs[S_LOADZ:S_LOADZ + N_LOAD - 1], f_ref - f_load, r[ix.R_VEL], cp[P_KFF])
+    # 1b. state observer (issue 13): the measurement vectors of the law and the estimator;
+    #     with a healthy velocity sensor they are copies of y
+    op = cp[P_OBS:P_OBS + obs.N_OP]
+    os = cs[S_OBS:S_OBS + obs.N_OS]
+    ym = cw[W_YL:W_YL + ix.N_MEAS]
+    ye = cw[W_YE:W_YE + ix.N_MEAS]
+    obs.step(op, os, y, lp, ym, ye)
     # 2. estimator (7.2) on raw measurements and the previous test-valve command
     th = cs[S_THETA:S_THETA + 7]
     dth = cs[S_DTHETA:S_DTHETA + 7]
     active = 0.0
     if cp[P_EST_ON] > 0.5:
-        active = est.step(ep, es, ew, y, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3])
+        active = est.step(ep, es, ew, ye, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3])
     else:
         for i in range(7):
             dth[i] = 0.0
@@ -185,9 +215,9 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     f = cw[W_FILT:W_FILT + 6]  # scratch views: no allocation in the 1 kHz step
     for i in range(6):
         if i < 2:
-            f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
+            f[i] = iir_step(b_in, a_in, cs[S_IN + i:S_IN + i + 1], ym[IN_CHANNELS[i]])
         else:
-            f[i] = iir_step(b_pr, a_pr, cs[S_IN + i:S_IN + i + 1], y[IN_CHANNELS[i]])
+            f[i] = iir_step(b_pr, a_pr, cs[S_IN + i:S_IN + i + 1], ym[IN_CHANNELS[i]])
     rf = cw[W_REF:W_REF + 4]
     for i in range(4):
         rf[i] = iir_step(b_in, a_in, cs[S_REFF + i:S_REFF + i + 1], r[i])
@@ -210,3 +240,5 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     diag[D_ACTIVE] = active
     diag[D_XF] = f[0]
     diag[D_XF + 1] = rf[0]
+    for i in range(obs.N_OUT):
+        diag[D_OBS + i] = os[obs.Q_OUT + i]

@@ -19,6 +19,7 @@ class IarcOptions:
     estimator: object | None = None  # EstimatorSettings; None = the table 8.3 preset
     estimate: bool = True
     force_preset: str = "thesis"  # control.force.PRESETS: thesis (E.1) | aau_redesign | ...
+    observer: object | None = None  # ObserverSettings or preset name; None = "kalman"
 
     @property
     def force_controller(self) -> force.PILead:
@@ -35,11 +36,15 @@ class IarcOptions:
 def iarc_options(gains="robust", ranges="table_9_1", estimator: str | None = "cutoff_4hz",
                  force_controller: str = "thesis", input_filter_hz: float = 15.0,
                  pressure_filter_hz: float | None = None,
-                 initial: InitialEstimates | None = None) -> IarcOptions:
+                 initial: InitialEstimates | None = None,
+                 observer: str | None = None) -> IarcOptions:
     """IARC options from preset names (the campaign's defaults); validated here."""
     settings = iarc_settings(gains=gains, ranges=ranges, input_filter_hz=input_filter_hz,
                              pressure_filter_hz=pressure_filter_hz)
+    from hydraulic_ftc.config.observer import load_observer
+
     out = IarcOptions(settings=settings, estimator=estimator_preset(estimator),
-                      force_preset=force_controller, initial=initial)
+                      force_preset=force_controller, initial=initial,
+                      observer=load_observer(observer))
     _ = out.force_controller  # validate the name now
     return out

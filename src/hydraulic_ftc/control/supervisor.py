@@ -84,6 +84,7 @@ PARAMS = Layout("supervisor_params", [
     Field("frozen_samples", 1, "samples", "no change over this many samples trips; 0: off"),
     Field("frozen_mask", N_MEAS, "flag", "channels watched for freezing"),
     Field("delay", 1, "samples", "command delay line length"),
+    Field("meas_checked", N_MEAS, "flag", "1: the channel's NaN/range/frozen checks apply"),
 ])
 STATE_FIXED = [
     Field("reason", 1, "code", "latched reason (REASON_NAMES); 0: not latched"),
@@ -109,6 +110,7 @@ SP_PMAX = PARAMS.offset("pressure_max")
 SP_FROZEN_N = PARAMS.offset("frozen_samples")
 SP_FROZEN_MASK = PARAMS.offset("frozen_mask")
 SP_DELAY = PARAMS.offset("delay")
+SP_CHECKED = PARAMS.offset("meas_checked")
 N_SP = PARAMS.size
 SS_REASON = _FIXED.offset("reason")
 SS_FIRST = _FIXED.offset("first_sample")
@@ -167,6 +169,10 @@ class SupervisorSettings:
     delay_samples : int
         Command delay line [samples] (the simulator's control delay, ch. 10; 0 on a bench,
         whose delay is physical).
+    unchecked_channels : tuple of str
+        Measurement names left out of the NaN, range and frozen checks: a channel with no
+        sensor, or one whose failure the controller handles itself (the velocity with the
+        IARC's state observer, issue 13).
     """
 
     command_limit: float | tuple[float, float] = 1.0
@@ -182,6 +188,7 @@ class SupervisorSettings:
     frozen_samples: int = 0
     frozen_channels: tuple[str, ...] = field(default_factory=lambda: tuple(ix.MEAS_NAMES))
     delay_samples: int = 0
+    unchecked_channels: tuple[str, ...] = ()
 
     @classmethod
     def simulation(cls, u_abort: float = math.inf, delay_samples: int = 1) -> SupervisorSettings:
@@ -215,10 +222,11 @@ class SupervisorSettings:
             raise ConfigError("supervisor stroke_min_m must be below stroke_max_m")
         if not self.pressure_max_pa > 0:
             raise ConfigError("supervisor pressure_max_pa must be > 0")
-        bad = [c for c in self.frozen_channels if c not in ix.MEAS_NAMES]
-        if bad:
-            raise ConfigError(f"supervisor frozen_channels: unknown {bad}; valid: "
-                              f"{', '.join(ix.MEAS_NAMES)}")
+        for name in ("frozen_channels", "unchecked_channels"):
+            bad = [c for c in getattr(self, name) if c not in ix.MEAS_NAMES]
+            if bad:
+                raise ConfigError(f"supervisor {name}: unknown {bad}; valid: "
+                                  f"{', '.join(ix.MEAS_NAMES)}")
 
     def _ranges(self):
         lo = np.full(N_MEAS, -np.inf) if self.sensor_min is None else np.array(
@@ -246,6 +254,10 @@ class SupervisorSettings:
         for c in self.frozen_channels:
             mask[ix.MEAS_NAMES.index(c)] = 1.0
         sp[SP_DELAY] = self.delay_samples
+        checked = PARAMS.view(sp, "meas_checked")
+        checked[:] = 1.0
+        for c in self.unchecked_channels:
+            checked[ix.MEAS_NAMES.index(c)] = 0.0
         return sp
 
 
@@ -318,10 +330,10 @@ def _check(sp, ss, y, u):
         ss[SS_LAST + i] = y[i]
     if sp[SP_MEAS_FINITE] > 0.5:
         for i in range(N_MEAS):
-            if not np.isfinite(y[i]):
+            if sp[SP_CHECKED + i] > 0.5 and not np.isfinite(y[i]):
                 return MEAS_NONFINITE, i
     for i in range(N_MEAS):
-        if y[i] < sp[SP_MIN + i] or y[i] > sp[SP_MAX + i]:
+        if sp[SP_CHECKED + i] > 0.5 and (y[i] < sp[SP_MIN + i] or y[i] > sp[SP_MAX + i]):
             return SENSOR_RANGE, i
     if y[ix.Y_POS] < sp[SP_STROKE_MIN] or y[ix.Y_POS] > sp[SP_STROKE_MAX]:
         return STROKE_LIMIT, ix.Y_POS
@@ -330,7 +342,8 @@ def _check(sp, ss, y, u):
             return PRESSURE_LIMIT, i
     if n_frozen > 0.0:
         for i in range(N_MEAS):
-            if sp[SP_FROZEN_MASK + i] > 0.5 and ss[SS_FCOUNT + i] >= n_frozen:
+            if (sp[SP_FROZEN_MASK + i] > 0.5 and sp[SP_CHECKED + i] > 0.5
+                    and ss[SS_FCOUNT + i] >= n_frozen):
                 return SENSOR_FROZEN, i
     for c in range(2):
         if sp[SP_CMD_FINITE] > 0.5 and not np.isfinite(u[c]):

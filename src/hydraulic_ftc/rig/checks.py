@@ -108,4 +108,6 @@ def supervisor_settings(bench, limits, frozen: bool = True) -> sv.SupervisorSett
         frozen_samples=int(limits.frozen_samples) if frozen else 0,
         frozen_channels=tuple(limits.frozen_channels),
         delay_samples=0,
+        # no velocity sensor: the channel carries nothing; the IARC's observer replaces it
+        unchecked_channels=() if bench.sensors.velocity_sensor else ("v_meas",),
     )

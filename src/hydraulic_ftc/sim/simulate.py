@@ -325,6 +325,12 @@ def prepare(
             iarc = IarcOptions(**{**iarc.__dict__, "initial": scenario.initial_estimates})
     if supervisor is None:  # the simulator's behaviour: clip, abort above u_abort or on NaN
         supervisor = SupervisorSettings.simulation(float(u_abort), sens.delay_samples)
+        if ctrl_id == CTRL_IARC or not sens.velocity_sensor:
+            # the IARC's state observer checks the velocity itself (issue 13); without a
+            # velocity sensor the channel carries nothing
+            from dataclasses import replace as _replace
+
+            supervisor = _replace(supervisor, unchecked_channels=("v_meas",))
     elif supervisor.delay_samples != sens.delay_samples:
         raise ConfigError(f"supervisor delay_samples {supervisor.delay_samples} differs from "
                           f"the bench's control delay {sens.delay_samples}")
@@ -368,14 +374,19 @@ def prepare(
     if gains is not None or ctrl_id == CTRL_BASELINE:
         g = gains or BaselineGains()
         meta["gains"] = {"kp_1_s": g.kp, "kf_m3_s_N": g.kf, "f_ref_N": g.f_ref}
+    noise_arr = make_noise(sens.sigma, n, seed, noise)
+    sp_vec = sensor_vector(sens, dt / n_sub)
+    sf = scenario.sensor_faults if scenario is not None else None
+    if sf is not None:
+        _velocity_sensor_fault(sf, t, noise_arr, sp_vec, meta)
     return Prepared(
         bench=bench,
         traj=traj,
         p=p,
         sched=np.ascontiguousarray(sched),
         ref=ref,
-        noise=make_noise(sens.sigma, n, seed, noise),
-        sp=sensor_vector(sens, dt / n_sub),
+        noise=noise_arr,
+        sp=sp_vec,
         vb=sens.velocity_filter_b,
         va=sens.velocity_filter_a,
         zv=np.ascontiguousarray(zv, dtype=float),
@@ -397,6 +408,19 @@ def prepare(
         cw=params.scratch_layout.zeros(),
         params=params,
     )
+
+
+def _velocity_sensor_fault(sf, t: np.ndarray, noise: np.ndarray, sp: np.ndarray,
+                           meta: dict) -> None:
+    """Mark the samples from ``sf.velocity_fails_at_s`` on as failed (NaN noise: the sensor
+    model then reads ``SP_VEL_FAILED``: 0 or NaN)."""
+    from hydraulic_ftc.sensors import SP_VEL_FAILED
+
+    k = int(np.searchsorted(t, sf.velocity_fails_at_s - 1e-9))
+    noise[k:, ix.Y_VEL] = np.nan
+    sp[SP_VEL_FAILED] = 0.0 if sf.velocity_failed_reads == "zero" else np.nan
+    meta["velocity_sensor_fails_at_s"] = float(t[k]) if k < len(t) else None
+    meta["velocity_failed_reads"] = sf.velocity_failed_reads
 
 
 def _plant_and_controller_benches(bench: Bench, controller_bench, scenario):

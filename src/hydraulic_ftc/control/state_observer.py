@@ -1,0 +1,264 @@
+"""State observer of the IARC's inputs: velocity without a velocity sensor (issue 13).
+
+Model (the IARC's own mechanical equation, (5.1) with (7.77)'s regressor)::
+
+    x' = v
+    m v' = F - b v + d,        F = A1 p1 - A2 p2 (measured test-cylinder pressure force)
+    d' = w                     (random walk: load-force error, Coulomb friction, D1n, mass error)
+
+with m, b = the controller's initial theta1, theta2 (or the preset's values). The same
+equation holds in both load modes: with the load cylinder's force controller the emulated
+mass is in the plant through the measured load force, in "ideal" mode it is in the plant's
+mass; in both the test cylinder sees about theta1 and d absorbs the rest.
+
+Design (offline, :func:`design`): zero-order-hold discretisation with
+``scipy.signal.cont2discrete``, steady-state prior covariance from
+``scipy.linalg.solve_discrete_are``; noise from the bench's sensor sigmas (ch. 11 intro) and
+the preset's random-walk intensity. The compiled :func:`step` only does the correct / predict
+arithmetic of the current-estimate form (a few dozen flops, no allocation)::
+
+    z_k|k   = z_k|k-1 + M (x_meas,k - z_k|k-1[0])
+    z_k+1|k = Ad z_k|k + Bd F_k
+
+It then writes the measurement vectors the law (``ym``) and the ch. 7.2 estimator (``ye``)
+use: the measurement itself while a velocity sensor is present and healthy (bit for bit),
+otherwise the estimate (``kalman``) or the thesis's ch. 12.1 rig pipeline (``thesis_rig``).
+A velocity sensor is declared failed (latched) when its value is non-finite or the residual
+|v_meas - v_hat| exceeds a threshold on N consecutive samples; a suspect sample is replaced by
+the estimate at once, so the law's filtered velocity continues from the estimate (bumpless).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from hydraulic_ftc.control.iarc import IP_A1, IP_A2
+from hydraulic_ftc.control.layout import Field, Layout
+from hydraulic_ftc.physics import indices as ix
+
+KIND_KALMAN = 0
+KIND_RIG = 1
+KINDS = {"kalman": KIND_KALMAN, "thesis_rig": KIND_RIG}
+N_Z = 3  # x, v, d
+
+PARAMS = Layout("observer_params", [
+    Field("kind", 1, "code", "0: Kalman estimate replaces v; 1: ch. 12.1 rig pipeline"),
+    Field("velocity_sensor", 1, "flag", "1: the bench measures the velocity"),
+    Field("detect", 1, "flag", "1: watch the velocity sensor, switch on failure"),
+    Field("x_from_estimate", 1, "flag", "1: without velocity, the law gets x_hat too"),
+    Field("ad", N_Z * N_Z, "-", "discrete A of (x, v, d), row major (ZOH)"),
+    Field("bd", N_Z, "-", "discrete B of the force input F [per N]"),
+    Field("gain", N_Z, "SI", "steady-state Kalman gain M (current-estimate form)"),
+    Field("resid_thr", 1, "m/s", "|v_meas - v_hat| threshold of a suspect sample"),
+    Field("resid_n", 1, "samples", "consecutive suspect samples that latch the failure"),
+    Field("dt", 1, "s", "sample period of the design"),
+    Field("lp_b", 2, "-", "rig pipeline: first-order filter on the estimator's velocity"),
+    Field("lp_a", 2, "-", "its denominator"),
+])
+STATE = Layout("observer_state", [
+    Field("z", N_Z, "SI", "prior estimate (x [m], v [m/s], d [N]) for this sample"),
+    Field("x_prev", 1, "m", "previous measured position (rig pipeline difference)"),
+    Field("lp_z", 1, "m/s", "rig pipeline velocity filter state"),
+    Field("failed", 1, "flag", "1: the velocity sensor was declared failed (latched)"),
+    Field("fail_k", 1, "sample", "sample at which it was declared failed; -1: never"),
+    Field("suspect", 1, "samples", "consecutive suspect samples"),
+    Field("k", 1, "sample", "samples so far"),
+    Field("out", 6, "SI", "x_hat, v_hat, d_hat, residual, velocity from estimate, failed"),
+])
+N_OP = PARAMS.size
+N_OS = STATE.size
+O_KIND = PARAMS.offset("kind")
+O_VS = PARAMS.offset("velocity_sensor")
+O_DETECT = PARAMS.offset("detect")
+O_XEST = PARAMS.offset("x_from_estimate")
+O_AD = PARAMS.offset("ad")
+O_BD = PARAMS.offset("bd")
+O_GAIN = PARAMS.offset("gain")
+O_THR = PARAMS.offset("resid_thr")
+O_NSUS = PARAMS.offset("resid_n")
+O_DT = PARAMS.offset("dt")
+O_LPB = PARAMS.offset("lp_b")
+O_LPA = PARAMS.offset("lp_a")
+Q_Z = STATE.offset("z")
+Q_XPREV = STATE.offset("x_prev")
+Q_LPZ = STATE.offset("lp_z")
+Q_FAILED = STATE.offset("failed")
+Q_FAILK = STATE.offset("fail_k")
+Q_SUS = STATE.offset("suspect")
+Q_K = STATE.offset("k")
+Q_OUT = STATE.offset("out")
+OUT_NAMES = (("x_hat", "m"), ("v_hat", "m/s"), ("d_hat", "N"), ("v_residual", "m/s"),
+             ("velocity_from_estimate", "-"), ("velocity_sensor_failed", "-"))
+N_OUT = len(OUT_NAMES)
+
+
+# ---------------------------------------------------------------------------------------------
+# design (Python)
+# ---------------------------------------------------------------------------------------------
+
+
+def kalman_design(mass: float, viscous: float, force_sigma: float, walk: float,
+                  position_sigma: float, dt: float) -> dict:
+    """Steady-state Kalman filter of the (x, v, d) model; returns Ad, Bd, gain M, prior P.
+
+    ``force_sigma`` [N] is the per-sample noise of the force input, ``walk`` [N/sqrt(s)]
+    the random-walk intensity of d (per-sample variance walk^2 dt), ``position_sigma`` [m].
+    """
+    from scipy.linalg import solve_discrete_are
+    from scipy.signal import cont2discrete
+
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -viscous / mass, 1.0 / mass], [0.0, 0.0, 0.0]])
+    b = np.array([[0.0], [1.0 / mass], [0.0]])
+    c = np.array([[1.0, 0.0, 0.0]])
+    ad, bd, _, _, _ = cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")
+    # process noise: the force noise enters through Bd, the walk on d directly
+    g = np.column_stack([bd[:, 0], [0.0, 0.0, 1.0]])
+    q = g @ np.diag([force_sigma ** 2, walk ** 2 * dt]) @ g.T
+    r = np.array([[position_sigma ** 2]])
+    p = solve_discrete_are(ad.T, c.T, q, r)  # prior covariance (filtering DARE)
+    m = p @ c.T / (c @ p @ c.T + r)[0, 0]  # current-estimate gain
+    return {"ad": ad, "bd": bd[:, 0], "gain": m[:, 0], "p": p, "c": c}
+
+
+def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
+    """Pack :class:`~hydraulic_ftc.config.observer.ObserverSettings` for the step."""
+    from hydraulic_ftc.config.derived import areas
+    from hydraulic_ftc.config.observer import load_observer
+    from hydraulic_ftc.dsp import c2d_tf
+
+    s = load_observer(settings)
+    sens = bench.sensors
+    a1, a2 = areas(bench.test_cylinder)
+    mass = s.mass_kg if s.mass_kg is not None else float(theta0[0])
+    visc = s.viscous_ns_m if s.viscous_ns_m is not None else max(float(theta0[1]), 0.0)
+    sp = sens.test_pressure_sigma_bar * 1e5
+    f_sig = s.force_sigma_n if s.force_sigma_n is not None else max(
+        math.hypot(sp * a1, sp * a2), 1.0)
+    x_sig = 1e-3 * (s.position_sigma_mm if s.position_sigma_mm is not None else max(
+        sens.position_sigma_mm, 1e-3))
+    d = kalman_design(mass, visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
+    op = PARAMS.zeros()
+    op[O_KIND] = KINDS[s.kind]
+    op[O_VS] = 1.0 if sens.velocity_sensor else 0.0
+    # the E.2.1 differentiator is the thesis's own replacement of the sensor: not watched
+    op[O_DETECT] = 1.0 if (s.detect_failure and not sens.velocity_from_position) else 0.0
+    op[O_XEST] = 1.0 if s.position_from_estimate else 0.0
+    PARAMS.view(op, "ad")[:] = d["ad"].ravel()
+    PARAMS.view(op, "bd")[:] = d["bd"]
+    PARAMS.view(op, "gain")[:] = d["gain"]
+    op[O_THR] = s.residual_threshold_mm_s * 1e-3
+    op[O_NSUS] = s.residual_samples
+    op[O_DT] = dt
+    tau = 1.0 / (2.0 * math.pi * s.estimator_velocity_filter_hz)
+    b, a = c2d_tf([1.0], [tau, 1.0], dt, method="zoh")
+    PARAMS.view(op, "lp_b")[:] = b
+    PARAMS.view(op, "lp_a")[:] = a
+    return op
+
+
+def describe(settings) -> dict:
+    from hydraulic_ftc.config.observer import load_observer
+
+    return load_observer(settings).model_dump()
+
+
+# ---------------------------------------------------------------------------------------------
+# compiled
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, error_model="numpy")
+def init_state(op, os, y, lp):
+    """At the first measurement: rod at rest at x_meas (or at v_meas if measured and finite),
+    d balancing the measured pressure force (no start transient)."""
+    x0 = y[ix.Y_POS]
+    v0 = 0.0
+    if op[O_VS] > 0.5 and np.isfinite(y[ix.Y_VEL]):
+        v0 = y[ix.Y_VEL]
+    f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
+    os[Q_Z] = x0
+    os[Q_Z + 1] = v0
+    # at rest the model's force balance 0 = F + d
+    os[Q_Z + 2] = -f
+    os[Q_XPREV] = x0
+    os[Q_LPZ] = 0.0
+    os[Q_FAILED] = 0.0
+    os[Q_FAILK] = -1.0
+    os[Q_SUS] = 0.0
+    os[Q_K] = 0.0
+    for i in range(N_OUT):
+        os[Q_OUT + i] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def step(op, os, y, lp, ym, ye):
+    """One sample: Kalman correct + predict, failure check, and the measurement vectors.
+
+    ``ym`` (for the law's input filters) and ``ye`` (for the ch. 7.2 estimator) are written
+    as copies of ``y`` with position / velocity replaced when the velocity is not measured.
+    Returns 1.0 when the velocity came from the observer at this sample, else 0.0.
+    """
+    x_m = y[ix.Y_POS]
+    f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
+    # correct (current estimate)
+    innov = x_m - os[Q_Z]
+    zx = os[Q_Z] + op[O_GAIN] * innov
+    zv = os[Q_Z + 1] + op[O_GAIN + 1] * innov
+    zd = os[Q_Z + 2] + op[O_GAIN + 2] * innov
+    # predict for the next sample
+    for i in range(N_Z):
+        os[Q_Z + i] = (op[O_AD + 3 * i] * zx + op[O_AD + 3 * i + 1] * zv
+                       + op[O_AD + 3 * i + 2] * zd + op[O_BD + i] * f)
+    # is the measured velocity usable?
+    v_m = y[ix.Y_VEL]
+    resid = 0.0
+    use_est = True
+    if op[O_VS] > 0.5 and os[Q_FAILED] < 0.5:
+        use_est = False
+        if op[O_DETECT] > 0.5:
+            if not np.isfinite(v_m):
+                os[Q_FAILED] = 1.0
+                use_est = True
+            else:
+                resid = v_m - zv
+                if abs(resid) > op[O_THR]:
+                    os[Q_SUS] += 1.0
+                    use_est = True  # a suspect sample: the estimate at once
+                    if os[Q_SUS] >= op[O_NSUS]:
+                        os[Q_FAILED] = 1.0
+                else:
+                    os[Q_SUS] = 0.0
+            if os[Q_FAILED] > 0.5 and os[Q_FAILK] < 0.0:
+                os[Q_FAILK] = os[Q_K]
+    elif op[O_VS] > 0.5 and np.isfinite(v_m):
+        resid = v_m - zv
+    for i in range(ix.N_MEAS):
+        ym[i] = y[i]
+        ye[i] = y[i]
+    dx = (x_m - os[Q_XPREV]) / op[O_DT]
+    # the rig pipeline's estimator velocity runs every sample (its filter stays current)
+    v_rig = op[O_LPB] * dx + os[Q_LPZ]
+    os[Q_LPZ] = op[O_LPB + 1] * dx - op[O_LPA + 1] * v_rig
+    os[Q_XPREV] = x_m
+    if use_est:
+        if op[O_KIND] == KIND_RIG:
+            # (12.1): the law's 1 Hz filter on the difference = derivative of the filtered x
+            ym[ix.Y_VEL] = dx
+            ye[ix.Y_VEL] = v_rig
+        else:
+            ym[ix.Y_VEL] = zv
+            ye[ix.Y_VEL] = zv
+            if op[O_XEST] > 0.5:
+                ym[ix.Y_POS] = zx
+                ye[ix.Y_POS] = zx
+    os[Q_OUT] = zx
+    os[Q_OUT + 1] = zv
+    os[Q_OUT + 2] = zd
+    os[Q_OUT + 3] = resid
+    os[Q_OUT + 4] = 1.0 if use_est else 0.0
+    os[Q_OUT + 5] = os[Q_FAILED]
+    os[Q_K] += 1.0
+    return 1.0 if use_est else 0.0

@@ -1,0 +1,235 @@
+"""State observer of the IARC's inputs (issue 13): control without a velocity sensor.
+
+References: the thesis's E.2.1 differentiator s / ((s/w1 + 1)(s/w2 + 1)), corners 15 and
+5 Hz (its phase gives the lag it must show); python-control ``dlqe`` as an independent
+solution of the Kalman filter's Riccati equation; ``scipy.signal.dlsim`` of the steady-state
+estimator as the reference of the compiled recursion; ch. 12.1 for the rig pipeline.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+import hydraulic_ftc as hf
+from hydraulic_ftc import trajectories as tr
+from hydraulic_ftc.config import load_bench
+from hydraulic_ftc.config.derived import areas
+from hydraulic_ftc.config.observer import load_observer
+from hydraulic_ftc.config.scenario import load_scenario
+from hydraulic_ftc.control import state_observer as so
+from hydraulic_ftc.control.settings import iarc_options
+from hydraulic_ftc.errors import ConfigError
+from hydraulic_ftc.physics import indices as ix
+from hydraulic_ftc.sensors import velocity_differentiator
+
+DT = 1e-3
+
+
+def _bench(**sensors):
+    b = load_bench()
+    return b.model_copy(update={"sensors": b.sensors.model_copy(update=sensors)})
+
+
+def _run(bench, trajectory, mode="force_controller", scenario="nominal", duration=None,
+         observer=None):
+    sc = load_scenario(scenario).model_copy(update={"load_mode": mode})
+    return hf.simulate(bench=bench, trajectory=trajectory, duration=duration, controller="iarc",
+                       scenario=sc, iarc=iarc_options(observer=observer))
+
+
+def _phase(t, s, f):
+    """Phase [rad] of the least-squares sinusoid of frequency f in s(t)."""
+    x = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t), np.ones_like(t)])
+    c, *_ = np.linalg.lstsq(x, s, rcond=None)
+    return math.atan2(c[1], c[0])
+
+
+def _e21(x_meas):
+    b, a = velocity_differentiator((15.0, 5.0), DT)
+    return signal.lfilter(b, a, x_meas, zi=signal.lfilter_zi(b, a) * x_meas[0])[0]
+
+
+# --- design and the compiled recursion ------------------------------------------------------
+
+
+def test_gain_matches_python_control_dlqe():
+    """The scipy DARE solution equals python-control's dlqe (an independent solver)."""
+    import control
+
+    d = so.kalman_design(7000.0, 16500.0, 470.0, 316.0, 1e-4, DT)
+    g = np.column_stack([d["bd"], [0.0, 0.0, 1.0]])
+    _, p, _ = control.dlqe(d["ad"], g, d["c"], np.diag([470.0 ** 2, 316.0 ** 2 * DT]),
+                           np.array([[1e-8]]))
+    np.testing.assert_allclose(d["p"], p, rtol=1e-6)
+    # the filter is stable: eigenvalues of (I - M C) Ad inside the unit circle
+    eig = np.linalg.eigvals((np.eye(3) - np.outer(d["gain"], d["c"][0])) @ d["ad"])
+    assert np.all(np.abs(eig) < 1.0)
+
+
+def test_compiled_step_equals_scipy_dlsim():
+    """The compiled correct/predict recursion = the steady-state estimator as an LTI system
+    (scipy.signal.dlsim): z+ = Ad (I - M C) z + Ad M x + Bd F,  z_hat = (I - M C) z + M x."""
+    bench = load_bench()
+    theta0 = load_scenario("nominal").initial_estimates.si()
+    op = so.params(load_observer("kalman"), bench, theta0, DT)
+    os = so.STATE.zeros()
+    a1, a2 = areas(bench.test_cylinder)
+    lp = np.zeros(64)
+    from hydraulic_ftc.control.iarc import IP_A1, IP_A2
+
+    lp[IP_A1], lp[IP_A2] = a1, a2
+    rng = np.random.default_rng(5)
+    n = 400
+    t = np.arange(n) * DT
+    x = 0.02 * np.sin(2 * np.pi * 2 * t) + 1e-4 * rng.standard_normal(n)
+    p1 = 90e5 + 5e5 * np.sin(2 * np.pi * 3 * t)
+    p2 = 100e5 + 1e5 * rng.standard_normal(n)
+    y = np.zeros(ix.N_MEAS)
+    y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[0], p1[0], p2[0]
+    so.init_state(op, os, y, lp)
+    z0 = os[so.Q_Z:so.Q_Z + 3].copy()
+    ym = np.zeros(ix.N_MEAS)
+    ye = np.zeros(ix.N_MEAS)
+    out = np.zeros((n, 3))
+    for k in range(n):
+        y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[k], p1[k], p2[k]
+        so.step(op, os, y, lp, ym, ye)
+        out[k] = os[so.Q_OUT:so.Q_OUT + 3]
+    ad = op[so.O_AD:so.O_AD + 9].reshape(3, 3)
+    bd = op[so.O_BD:so.O_BD + 3]
+    m = op[so.O_GAIN:so.O_GAIN + 3]
+    c = np.array([[1.0, 0.0, 0.0]])
+    imc = np.eye(3) - np.outer(m, c[0])
+    sys_ = (ad @ imc, np.column_stack([ad @ m, bd]), imc, np.column_stack([m, np.zeros(3)]),
+            DT)
+    f = p1 * a1 - p2 * a2
+    _, ref, _ = signal.dlsim(sys_, np.column_stack([x, f]), x0=z0)
+    np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+
+
+# --- against the truth on simulated data ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def no_sensor_runs():
+    """Closed loop on the estimate (no velocity sensor): 0.5 Hz sine (35 mm, 11.3.2) and a
+    4 Hz sine (2 mm), both load modes."""
+    b = _bench(velocity_sensor=False)
+    out = {}
+    for f, amp, dur in ((0.5, 0.035, 16.0), (4.0, 0.002, 6.0)):
+        for mode in ("force_controller", "ideal"):
+            out[(f, mode)] = (dur, _run(b, tr.sine(duration=dur, frequency=f, amplitude=amp),
+                                        mode))
+    return out
+
+
+@pytest.mark.parametrize("f", [0.5, 4.0])
+@pytest.mark.parametrize("mode", ["force_controller", "ideal"])
+def test_estimate_bias_lag_noise_against_truth(no_sensor_runs, f, mode):
+    dur, r = no_sensor_runs[(f, mode)]
+    t = r["t"]
+    sl = t > dur / 2
+    v = r["v"][sl]
+    assert np.all(np.isnan(r["v_meas"]))  # the bench measures no velocity
+    assert np.all(r["velocity_from_estimate"] == 1.0)
+    v_hat = r["v_hat"][sl]
+    v_e21 = _e21(r["x_meas"])[sl]
+    pv = _phase(t[sl], v, f)
+    lag_hat = (pv - _phase(t[sl], v_hat, f)) / (2 * np.pi * f)
+    lag_e21 = (pv - _phase(t[sl], v_e21, f)) / (2 * np.pi * f)
+    # the method measures the E.2.1 filter's own phase lag: atan(f/15) + atan(f/5)
+    expect = (math.atan(f / 15.0) + math.atan(f / 5.0)) / (2 * np.pi * f)
+    assert lag_e21 == pytest.approx(expect, abs=1.5e-3)
+    assert abs(lag_hat) < 6e-3  # vs 42 ms (0.5 Hz) / 37 ms (4 Hz) of E.2.1
+    err = v_hat - v
+    assert abs(np.mean(err)) < 1e-4  # bias below 0.1 mm/s
+    rms_hat = np.sqrt(np.mean(err ** 2))
+    rms_e21 = np.sqrt(np.mean((v_e21 - v) ** 2))
+    assert rms_hat < 0.3 * rms_e21  # measured 0.09-0.22
+    # the position estimate: within the sensor's noise of the truth
+    assert np.sqrt(np.mean((r["x_hat"] - r["x"])[sl] ** 2)) < 1e-4
+
+
+@pytest.mark.parametrize("mode", ["force_controller", "ideal"])
+def test_law_on_estimate_reaches_the_figure(mode):
+    """Issue 13: without a velocity sensor, sine RMS <= 1.5 x the with-sensor RMS (short run)."""
+    e = {}
+    for name, b in (("sensor", _bench()), ("estimate", _bench(velocity_sensor=False)),
+                    ("e21", _bench(velocity_from_position=True))):
+        r = _run(b, "sine", mode, duration=12.0)
+        e[name] = float(np.sqrt(np.mean((r["x_ref"] - r["x"]) ** 2)))
+    assert e["estimate"] <= 1.5 * e["sensor"]
+    assert e["estimate"] < e["e21"]  # and better than the thesis's E.2.1 path
+
+
+def test_with_sensor_the_observer_changes_nothing():
+    """A healthy velocity sensor: the law's inputs are the measurements, no false alarm."""
+    r = _run(_bench(), "sine", "force_controller", duration=12.0)
+    assert np.all(r["velocity_from_estimate"] == 0.0)
+    assert np.all(r["velocity_sensor_failed"] == 0.0)
+    # the residual is the sensor noise (5 mm/s) plus the estimate's error
+    assert 4e-3 < np.std(r["v_residual"][2000:]) < 8e-3
+
+
+# --- a velocity sensor failing during the run ---------------------------------------------------
+
+
+@pytest.mark.parametrize("reads", ["zero", "nan"])
+def test_velocity_dropout_is_bumpless(reads):
+    sc = load_scenario("velocity_sensor_failure")
+    sc = sc.model_copy(update={
+        "duration_s": 26.0,
+        "sensor_faults": sc.sensor_faults.model_copy(update={"velocity_failed_reads": reads})})
+    r = hf.simulate(controller="iarc", scenario=sc, iarc=iarc_options())
+    t = r["t"]
+    t_f = sc.sensor_faults.velocity_fails_at_s
+    k = int(np.searchsorted(t, t_f))
+    assert r["velocity_from_estimate"][k - 1] == 0.0
+    assert np.all(r["velocity_from_estimate"][k:] == 1.0)  # from the first failed sample on
+    k_det = int(np.argmax(r["velocity_sensor_failed"] > 0.5))
+    assert 0 <= t[k_det] - t_f <= 0.01  # latched within 10 ms (3 suspect samples at 110 mm/s)
+    du = np.abs(np.diff(r["u_t_cmd"]))
+    normal = du[1000:k - 1].max()
+    assert du[k - 5:k + 500].max() <= normal  # no jump in the command
+    e = r["x_ref"] - r["x"]
+    assert np.abs(e[k:k + 2000]).max() < 1.5 * np.abs(e[2000:k]).max()
+
+
+# --- the thesis's rig pipeline (ch. 12.1) ------------------------------------------------------
+
+
+def test_thesis_rig_pipeline_settings_and_run():
+    r = _run(_bench(velocity_sensor=False), "sine", "force_controller", duration=12.0,
+             observer="thesis_rig")
+    meta = r.meta["iarc"]
+    assert meta["input_filter_hz"] == 1.0 and meta["pressure_filter_hz"] == 1.0
+    assert meta["observer"]["kind"] == "thesis_rig"
+    assert meta["velocity_sensor"] is False
+    # ch. 12.7: "the actual position does not follow the reference trajectory": the 1 Hz
+    # pipeline's true error is several times the model-based estimate's on the same run
+    e_rig = np.sqrt(np.mean((r["x_ref"] - r["x"]) ** 2))
+    k = _run(_bench(velocity_sensor=False), "sine", "force_controller", duration=12.0)
+    e_kf = np.sqrt(np.mean((k["x_ref"] - k["x"]) ** 2))
+    assert e_rig > 3.0 * e_kf
+
+
+# --- configuration ----------------------------------------------------------------------------
+
+
+def test_configuration_errors():
+    with pytest.raises(ConfigError, match="observer preset"):
+        iarc_options(observer="no_such")
+    from hydraulic_ftc.config.loader import validate_dict
+    from hydraulic_ftc.config.observer import ObserverSettings
+
+    with pytest.raises(ConfigError, match="residual_samples"):
+        validate_dict(ObserverSettings, {"residual_samples": 0})
+    from hydraulic_ftc.control.supervisor import SupervisorSettings
+
+    with pytest.raises(ConfigError, match="unchecked_channels"):
+        SupervisorSettings(unchecked_channels=("speed",))
+    assert load_bench().sensors.velocity_sensor is True  # default keeps old bench files valid
