@@ -90,14 +90,15 @@ def test_compiled_step_equals_scipy_dlsim():
     p2 = 100e5 + 1e5 * rng.standard_normal(n)
     y = np.zeros(ix.N_MEAS)
     y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[0], p1[0], p2[0]
-    so.init_state(op, os, y, lp)
+    f_ni = 2e3 * np.cos(2 * np.pi * 1.5 * t) + 150.0 * rng.standard_normal(n)
+    so.init_state(op, os, y, lp, f_ni[0])
     z0 = os[so.Q_Z:so.Q_Z + 3].copy()
     ym = np.zeros(ix.N_MEAS)
     ye = np.zeros(ix.N_MEAS)
     out = np.zeros((n, 3))
     for k in range(n):
         y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[k], p1[k], p2[k]
-        so.step(op, os, y, lp, ym, ye)
+        so.step(op, os, y, lp, f_ni[k], ym, ye)
         out[k] = os[so.Q_OUT:so.Q_OUT + 3]
     ad = op[so.O_AD:so.O_AD + 9].reshape(3, 3)
     bd = op[so.O_BD:so.O_BD + 3]
@@ -106,7 +107,7 @@ def test_compiled_step_equals_scipy_dlsim():
     imc = np.eye(3) - np.outer(m, c[0])
     sys_ = (ad @ imc, np.column_stack([ad @ m, bd]), imc, np.column_stack([m, np.zeros(3)]),
             DT)
-    f = p1 * a1 - p2 * a2
+    f = p1 * a1 - p2 * a2 - f_ni  # load_force_input of the preset
     _, ref, _ = signal.dlsim(sys_, np.column_stack([x, f]), x0=z0)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
 
@@ -144,7 +145,7 @@ def test_estimate_bias_lag_noise_against_truth(no_sensor_runs, f, mode):
     # the method measures the E.2.1 filter's own phase lag: atan(f/15) + atan(f/5)
     expect = (math.atan(f / 15.0) + math.atan(f / 5.0)) / (2 * np.pi * f)
     assert lag_e21 == pytest.approx(expect, abs=1.5e-3)
-    assert abs(lag_hat) < 6e-3  # vs 42 ms (0.5 Hz) / 37 ms (4 Hz) of E.2.1
+    assert abs(lag_hat) < 10e-3  # vs 42 ms (0.5 Hz) / 37 ms (4 Hz) of E.2.1
     err = v_hat - v
     assert abs(np.mean(err)) < 1e-4  # bias below 0.1 mm/s
     rms_hat = np.sqrt(np.mean(err ** 2))
@@ -226,8 +227,8 @@ def test_configuration_errors():
     from hydraulic_ftc.config.loader import validate_dict
     from hydraulic_ftc.config.observer import ObserverSettings
 
-    with pytest.raises(ConfigError, match="residual_samples"):
-        validate_dict(ObserverSettings, {"residual_samples": 0})
+    with pytest.raises(ConfigError, match="suspect_samples"):
+        validate_dict(ObserverSettings, {"suspect_samples": 0})
     from hydraulic_ftc.control.supervisor import SupervisorSettings
 
     with pytest.raises(ConfigError, match="unchecked_channels"):

@@ -304,6 +304,11 @@ def campaign(
              "adaptation, IARC thesis presets, IARC default; filtered and raw reference; "
              "ideal and force-controller load) on the table 11.2 faults; writes compare.md")
     ] = False,
+    sensor_sets: Annotated[str | None, typer.Option(
+        help="instead of table 11.2: the campaign per sensor set, comma-separated from "
+             "velocity_sensor, estimator, thesis_e21, thesis_rig ('all': every set), both "
+             "load modes unless --load-mode; writes sensor_sets.md (docs/velocity_estimation.md)")
+    ] = None,
 ) -> None:
     """Run nominal and every fault scenario with the IARC; write the table 11.2 report."""
     from hydraulic_ftc.interrupts import handle_signals
@@ -311,13 +316,15 @@ def campaign(
     try:
         with handle_signals():
             _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
-                      workers, force_controller, duration, noise, plant_bench, compare)
+                      workers, force_controller, duration, noise, plant_bench, compare,
+                      sensor_sets)
     except KeyboardInterrupt as e:
         _interrupted(e, "; the worker processes were stopped")
 
 
 def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories, workers,
-              force_controller, duration, noise, plant_bench=None, compare=False) -> None:
+              force_controller, duration, noise, plant_bench=None, compare=False,
+              sensor_sets=None) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hydraulic_ftc.analysis.campaign import (
@@ -368,6 +375,15 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
                                   "runs both load modes on the shipped bench)")
             opt.scenarios = COMPARE_SCENARIOS
             opt.optimisation_nominal = False
+        if sensor_sets is not None:
+            from hydraulic_ftc.analysis import sensor_sets as ssm
+
+            if compare:
+                raise ConfigError("--sensor-sets cannot be combined with --compare")
+            sets = ssm.DEFAULT_SETS if sensor_sets.strip() == "all" else ssm.check_sets(
+                sensor_sets.split(","))
+            opt.scenarios = ssm.SCENARIOS
+            opt.optimisation_nominal = False
         if scenarios:
             names = tuple(s.strip() for s in scenarios.split(","))
             unknown = [n for n in names if n not in list_scenarios()]
@@ -402,6 +418,10 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
         return
     if compare:
         _compare(opt, out, folder)
+        return
+    if sensor_sets is not None:
+        modes = (load_mode,) if load_mode else ssm.LOAD_MODES
+        _sensor_sets(opt, sets, modes, out, folder)
         return
     try:
         t0 = time.perf_counter()
@@ -473,6 +493,34 @@ def _compare(opt, out, folder) -> None:
             rows, rec = run_compare(opt, progress=tick)
         wall = time.perf_counter() - t0
         files = write_compare(rows, opt, rec, out, wall, folder=folder)
+    except HftcError as e:
+        _fail(str(e))
+        return
+    finally:
+        folder.release()
+    console.print(f"{len(rows)} runs in {wall:.0f} s")
+    _wrote(files.values())
+
+
+def _sensor_sets(opt, sets, modes, out, folder) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from hydraulic_ftc.analysis import sensor_sets as ssm
+
+    try:
+        t0 = time.perf_counter()
+        total = len(ssm.sensor_set_cases(opt, sets, modes))
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as progress:
+            task = progress.add_task("sensor sets (first run compiles)", total=total)
+
+            def tick(done, total, r):
+                progress.update(task, completed=done, description=escape(
+                    f"{r['scenario']} / {r['trajectory']} / {r['sensor_set']}"))
+
+            rows = ssm.run_sensor_sets(opt, sets, modes, progress=tick)
+        wall = time.perf_counter() - t0
+        files = ssm.write_sensor_sets(rows, opt, sets, modes, out, wall, folder=folder)
     except HftcError as e:
         _fail(str(e))
         return

@@ -1,9 +1,10 @@
 """Typed settings of the IARC's state observer (velocity without a velocity sensor, issue 13).
 
 The observer (:mod:`hydraulic_ftc.control.state_observer`) is a steady-state Kalman filter on
-the mechanical equation the IARC itself uses (5.1), (7.77): ``theta1 x'' = A1 p1 - A2 p2 -
-theta2 x' + d`` with a random-walk lumped force ``d`` (load force error, Coulomb friction,
-D1n, mass error). What it feeds to the law when the velocity is not measured (``kind``):
+the mechanical equation (5.1) with the IARC's mass and friction (7.77): ``theta1 x'' = A1 p1
+- A2 p2 - (F_load - m_emu a_ref) - theta2 x' + d`` with a random-walk lumped force ``d``
+(Coulomb friction, D1n, mass error). What it feeds to the law when the velocity is not
+measured (``kind``):
 
 * ``kalman``: its own position and velocity estimates;
 * ``thesis_rig``: the thesis's ch. 12.1 rig pipeline instead (velocity as the derivative of
@@ -13,7 +14,7 @@ D1n, mass error). What it feeds to the law when the velocity is not measured (``
 
 Which of them runs is decided by the controller's bench: ``[sensors] velocity_sensor =
 false`` makes the controller use the observer; with a velocity sensor the observer still
-runs, watches the sensor (residual test) and takes over if it fails.
+runs, watches the sensor (non-finite, frozen or dead) and takes over if it fails.
 """
 
 from __future__ import annotations
@@ -51,15 +52,18 @@ class ObserverSettings(BaseModel):
     position_sigma_mm: float | None = Field(
         default=None, gt=0, le=100,
         description="position noise [mm]; None: the bench's (floored at 1e-3 mm)")
+    load_force_input: bool = Field(
+        default=True, description="F also takes the load cylinder's measured force less the "
+                                  "emulated inertia m_emu a_ref (B.2)")
     position_from_estimate: bool = Field(
         default=False, description="without velocity: the law also gets the filtered position")
     detect_failure: bool = Field(
-        default=True, description="with a velocity sensor: switch to the estimate when the "
-                                  "residual test or a non-finite value says it failed")
-    residual_threshold_mm_s: float = Field(
-        default=40.0, gt=0, le=1e5,
-        description="|v_meas - v_hat| above this is a suspect sample [mm/s]")
-    residual_samples: int = Field(
+        default=True, description="with a velocity sensor: switch to the estimate when it "
+                                  "fails (non-finite, frozen or dead while the rod moves)")
+    moving_threshold_mm_s: float = Field(
+        default=10.0, gt=0, le=1e5,
+        description="|v_hat| above which a repeated or zero reading is suspect [mm/s]")
+    suspect_samples: int = Field(
         default=3, ge=1, le=10000,
         description="consecutive suspect samples that declare the sensor failed (latched)")
     # ch. 12.1 rig pipeline (kind = "thesis_rig"): overrides of the IARC / estimator filters

@@ -3,13 +3,16 @@
 Model (the IARC's own mechanical equation, (5.1) with (7.77)'s regressor)::
 
     x' = v
-    m v' = F - b v + d,        F = A1 p1 - A2 p2 (measured test-cylinder pressure force)
+    m v' = F - b v + d,        F = A1 p1 - A2 p2 - (F_load - m_emu a_ref)
     d' = w                     (random walk: load-force error, Coulomb friction, D1n, mass error)
 
-with m, b = the controller's initial theta1, theta2 (or the preset's values). The same
-equation holds in both load modes: with the load cylinder's force controller the emulated
-mass is in the plant through the measured load force, in "ideal" mode it is in the plant's
-mass; in both the test cylinder sees about theta1 and d absorbs the rest.
+with m, b = the controller's initial theta1, theta2 (or the preset's values), F_load = A3 p3
+- A4 p4 the load cylinder's measured force and m_emu a_ref the inertia it is told to emulate
+(B.2). The same equation holds in both load modes: with the force-controlled load the
+plant is 25 kg + the load force, which is m_emu a_ref plus everything else the load cylinder
+does (emulated friction, force-controller error: measured, so in F); in "ideal" mode the
+emulated mass is in the plant (m_emu = 0 for the controller) and F_load is the small force
+of the load cylinder tracking zero. d absorbs the rest (mass error, friction, D1n).
 
 Design (offline, :func:`design`): zero-order-hold discretisation with
 ``scipy.signal.cont2discrete``, steady-state prior covariance from
@@ -23,9 +26,13 @@ arithmetic of the current-estimate form (a few dozen flops, no allocation)::
 It then writes the measurement vectors the law (``ym``) and the ch. 7.2 estimator (``ye``)
 use: the measurement itself while a velocity sensor is present and healthy (bit for bit),
 otherwise the estimate (``kalman``) or the thesis's ch. 12.1 rig pipeline (``thesis_rig``).
-A velocity sensor is declared failed (latched) when its value is non-finite or the residual
-|v_meas - v_hat| exceeds a threshold on N consecutive samples; a suspect sample is replaced by
-the estimate at once, so the law's filtered velocity continues from the estimate (bumpless).
+A velocity sensor is declared failed (latched) when its value is non-finite, or when it
+repeats its last value or reads exactly 0 on N consecutive samples while the estimate says
+the rod moves (frozen / dead sensor; a noisy sensor does neither). The test is model-free on
+purpose: a residual test |v_meas - v_hat| false-alarmed in the fast Coulomb-step transients
+(280 mm/s residual with a healthy sensor). A suspect sample is replaced by the estimate at
+once, so the law's filtered velocity continues from the estimate (bumpless). The residual is
+recorded (``v_residual``) for diagnosis; bias or gain faults are not detected.
 """
 
 from __future__ import annotations
@@ -49,11 +56,13 @@ PARAMS = Layout("observer_params", [
     Field("velocity_sensor", 1, "flag", "1: the bench measures the velocity"),
     Field("detect", 1, "flag", "1: watch the velocity sensor, switch on failure"),
     Field("x_from_estimate", 1, "flag", "1: without velocity, the law gets x_hat too"),
+    Field("load_force", 1, "flag", "1: F also takes the load cylinder's measured force "
+          "less its emulated inertia"),
     Field("ad", N_Z * N_Z, "-", "discrete A of (x, v, d), row major (ZOH)"),
     Field("bd", N_Z, "-", "discrete B of the force input F [per N]"),
     Field("gain", N_Z, "SI", "steady-state Kalman gain M (current-estimate form)"),
-    Field("resid_thr", 1, "m/s", "|v_meas - v_hat| threshold of a suspect sample"),
-    Field("resid_n", 1, "samples", "consecutive suspect samples that latch the failure"),
+    Field("moving_thr", 1, "m/s", "|v_hat| above which a frozen / zero reading is suspect"),
+    Field("suspect_n", 1, "samples", "consecutive suspect samples that latch the failure"),
     Field("dt", 1, "s", "sample period of the design"),
     Field("lp_b", 2, "-", "rig pipeline: first-order filter on the estimator's velocity"),
     Field("lp_a", 2, "-", "its denominator"),
@@ -65,6 +74,7 @@ STATE = Layout("observer_state", [
     Field("failed", 1, "flag", "1: the velocity sensor was declared failed (latched)"),
     Field("fail_k", 1, "sample", "sample at which it was declared failed; -1: never"),
     Field("suspect", 1, "samples", "consecutive suspect samples"),
+    Field("v_prev", 1, "m/s", "previous measured velocity (frozen test)"),
     Field("k", 1, "sample", "samples so far"),
     Field("out", 6, "SI", "x_hat, v_hat, d_hat, residual, velocity from estimate, failed"),
 ])
@@ -74,11 +84,12 @@ O_KIND = PARAMS.offset("kind")
 O_VS = PARAMS.offset("velocity_sensor")
 O_DETECT = PARAMS.offset("detect")
 O_XEST = PARAMS.offset("x_from_estimate")
+O_LOADF = PARAMS.offset("load_force")
 O_AD = PARAMS.offset("ad")
 O_BD = PARAMS.offset("bd")
 O_GAIN = PARAMS.offset("gain")
-O_THR = PARAMS.offset("resid_thr")
-O_NSUS = PARAMS.offset("resid_n")
+O_THR = PARAMS.offset("moving_thr")
+O_NSUS = PARAMS.offset("suspect_n")
 O_DT = PARAMS.offset("dt")
 O_LPB = PARAMS.offset("lp_b")
 O_LPA = PARAMS.offset("lp_a")
@@ -88,6 +99,7 @@ Q_LPZ = STATE.offset("lp_z")
 Q_FAILED = STATE.offset("failed")
 Q_FAILK = STATE.offset("fail_k")
 Q_SUS = STATE.offset("suspect")
+Q_VPREV = STATE.offset("v_prev")
 Q_K = STATE.offset("k")
 Q_OUT = STATE.offset("out")
 OUT_NAMES = (("x_hat", "m"), ("v_hat", "m/s"), ("d_hat", "N"), ("v_residual", "m/s"),
@@ -135,8 +147,10 @@ def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
     mass = s.mass_kg if s.mass_kg is not None else float(theta0[0])
     visc = s.viscous_ns_m if s.viscous_ns_m is not None else max(float(theta0[1]), 0.0)
     sp = sens.test_pressure_sigma_bar * 1e5
+    sl = sens.load_pressure_sigma_bar * 1e5 if s.load_force_input else 0.0
+    a3, a4 = areas(bench.load_cylinder)
     f_sig = s.force_sigma_n if s.force_sigma_n is not None else max(
-        math.hypot(sp * a1, sp * a2), 1.0)
+        math.sqrt((sp * a1) ** 2 + (sp * a2) ** 2 + (sl * a3) ** 2 + (sl * a4) ** 2), 1.0)
     x_sig = 1e-3 * (s.position_sigma_mm if s.position_sigma_mm is not None else max(
         sens.position_sigma_mm, 1e-3))
     d = kalman_design(mass, visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
@@ -146,11 +160,12 @@ def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
     # the E.2.1 differentiator is the thesis's own replacement of the sensor: not watched
     op[O_DETECT] = 1.0 if (s.detect_failure and not sens.velocity_from_position) else 0.0
     op[O_XEST] = 1.0 if s.position_from_estimate else 0.0
+    op[O_LOADF] = 1.0 if s.load_force_input else 0.0
     PARAMS.view(op, "ad")[:] = d["ad"].ravel()
     PARAMS.view(op, "bd")[:] = d["bd"]
     PARAMS.view(op, "gain")[:] = d["gain"]
-    op[O_THR] = s.residual_threshold_mm_s * 1e-3
-    op[O_NSUS] = s.residual_samples
+    op[O_THR] = s.moving_threshold_mm_s * 1e-3
+    op[O_NSUS] = s.suspect_samples
     op[O_DT] = dt
     tau = 1.0 / (2.0 * math.pi * s.estimator_velocity_filter_hz)
     b, a = c2d_tf([1.0], [tau, 1.0], dt, method="zoh")
@@ -171,7 +186,7 @@ def describe(settings) -> dict:
 
 
 @njit(cache=True, error_model="numpy")
-def init_state(op, os, y, lp):
+def init_state(op, os, y, lp, f_load_ni):
     """At the first measurement: rod at rest at x_meas (or at v_meas if measured and finite),
     d balancing the measured pressure force (no start transient)."""
     x0 = y[ix.Y_POS]
@@ -179,6 +194,8 @@ def init_state(op, os, y, lp):
     if op[O_VS] > 0.5 and np.isfinite(y[ix.Y_VEL]):
         v0 = y[ix.Y_VEL]
     f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
+    if op[O_LOADF] > 0.5:
+        f -= f_load_ni
     os[Q_Z] = x0
     os[Q_Z + 1] = v0
     # at rest the model's force balance 0 = F + d
@@ -188,14 +205,18 @@ def init_state(op, os, y, lp):
     os[Q_FAILED] = 0.0
     os[Q_FAILK] = -1.0
     os[Q_SUS] = 0.0
+    os[Q_VPREV] = np.nan
     os[Q_K] = 0.0
     for i in range(N_OUT):
         os[Q_OUT + i] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def step(op, os, y, lp, ym, ye):
+def step(op, os, y, lp, f_load_ni, ym, ye):
     """One sample: Kalman correct + predict, failure check, and the measurement vectors.
+
+    ``f_load_ni`` [N]: the load cylinder's measured force less the inertia it emulates
+    (m_emu a_ref of (B.2)); with ``load_force`` set, F = A1 p1 - A2 p2 - f_load_ni.
 
     ``ym`` (for the law's input filters) and ``ye`` (for the ch. 7.2 estimator) are written
     as copies of ``y`` with position / velocity replaced when the velocity is not measured.
@@ -203,6 +224,8 @@ def step(op, os, y, lp, ym, ye):
     """
     x_m = y[ix.Y_POS]
     f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
+    if op[O_LOADF] > 0.5:
+        f -= f_load_ni
     # correct (current estimate)
     innov = x_m - os[Q_Z]
     zx = os[Q_Z] + op[O_GAIN] * innov
@@ -224,7 +247,10 @@ def step(op, os, y, lp, ym, ye):
                 use_est = True
             else:
                 resid = v_m - zv
-                if abs(resid) > op[O_THR]:
+                # a noisy sensor never repeats its value nor reads exactly 0 while the rod
+                # moves: a frozen or dead sensor does (model-free, so no false alarm when the
+                # model is off in a fast transient)
+                if abs(zv) > op[O_THR] and (v_m == os[Q_VPREV] or v_m == 0.0):
                     os[Q_SUS] += 1.0
                     use_est = True  # a suspect sample: the estimate at once
                     if os[Q_SUS] >= op[O_NSUS]:
@@ -235,6 +261,7 @@ def step(op, os, y, lp, ym, ye):
                 os[Q_FAILK] = os[Q_K]
     elif op[O_VS] > 0.5 and np.isfinite(v_m):
         resid = v_m - zv
+    os[Q_VPREV] = v_m
     for i in range(ix.N_MEAS):
         ym[i] = y[i]
         ye[i] = y[i]
