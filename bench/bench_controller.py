@@ -15,7 +15,9 @@ Measured:
     the runtime makes) and around the checked ``control.api.step``;
 * build time in a fresh process: ``design.controller_settings`` (operating point for the
   feed-forward gain) + ``control.api.build``; with ``--baseline-src`` also the earlier
-  ``control.setup.iarc_arrays`` of another source tree (e.g. ``git archive`` of main).
+  ``control.setup.iarc_arrays`` of another source tree (e.g. ``git archive`` of main);
+* the state observer (issue 13): its step alone and the whole step on a bench without a
+  velocity sensor, from a compiled loop (entry ``observer``).
 """
 
 from __future__ import annotations
@@ -90,14 +92,14 @@ def build_times(src: Path, repeats: int = 3) -> dict:
             "build_first_s": med[1], "build_again_s": med[2], "first_total_s": med[1]}
 
 
-def _recorded_inputs(duration: float):
+def _recorded_inputs(duration: float, bench=None):
     """Measurements, references and schedule rows of a closed-loop IARC run."""
     from hydraulic_ftc.control.settings import iarc_options
     from hydraulic_ftc.physics import indices as ix
     from hydraulic_ftc.sim import record as rc
     from hydraulic_ftc.sim.simulate import prepare, run_prepared
 
-    prep = prepare(trajectory="sine", duration=duration, controller="iarc",
+    prep = prepare(bench, trajectory="sine", duration=duration, controller="iarc",
                    scenario="nominal", noise=True, iarc=iarc_options())
     res = run_prepared(prep)
     y = np.ascontiguousarray(res.data[:, rc.C_MEAS:rc.C_MEAS + ix.N_MEAS])
@@ -219,6 +221,56 @@ def step_times(duration: float) -> dict:
     return out
 
 
+def observer_times(duration: float) -> dict:
+    """Issue 13: the state observer's own step (Kalman correct/predict + failure check) and
+    the whole controller step on a bench without a velocity sensor (the law on the estimate),
+    both from a compiled loop (cycle counter)."""
+    from numba import njit
+
+    from hydraulic_ftc.config import load_bench
+    from hydraulic_ftc.control import api
+    from hydraulic_ftc.control import iarc_controller as ic
+    from hydraulic_ftc.control import state_observer as so
+    from hydraulic_ftc.control.iarc import N_IP
+
+    b = load_bench()
+    b = b.model_copy(update={"sensors": b.sensors.model_copy(update={"velocity_sensor": False})})
+    prep, ys = _recorded_inputs(duration, b)
+    params = prep.params
+    n = ys.shape[0]
+    loop, spin, cycles = _compiled_timer()
+    ghz = _ghz(spin)
+
+    @njit
+    def obs_loop(op, os, ys, lp, ym, ye, out):
+        for k in range(ys.shape[0]):
+            c0 = cycles()
+            so.step(op, os, ys[k], lp, 0.0, ym, ye)
+            out[k] = cycles() - c0
+
+    op = params.cp[ic.P_OBS:ic.P_OBS + so.N_OP].copy()
+    lp = params.cp[ic.P_LAW:ic.P_LAW + N_IP].copy()
+    ym = np.zeros(ys.shape[1])
+    ye = np.zeros(ys.shape[1])
+    cyc = np.zeros(n, dtype=np.int64)
+    for _ in range(2):  # compile + warm, then measure
+        os_ = so.STATE.zeros()
+        so.init_state(op, os_, ys[0], lp, 0.0)
+        obs_loop(op, os_, ys, lp, ym, ye, cyc)
+    out = {"inputs": f"recorded IARC run without velocity sensor, nominal, sine {duration:g} s"}
+    out["observer_step_compiled"] = dict(_pct(cyc / ghz), cycle_counter_ghz=ghz)
+    st = api.init(params)
+    loop(params.ctrl_id, params.cp, params.sp, st.cs, st.cw, st.ss, ys, prep.ref,
+         prep.u_profile, prep.csched, prep.dt, st.u_cmd, st.u_app, st.diag,
+         np.zeros(n, dtype=np.int64))
+    st = api.init(params)
+    loop(params.ctrl_id, params.cp, params.sp, st.cs, st.cw, st.ss, ys, prep.ref,
+         prep.u_profile, prep.csched, prep.dt, st.u_cmd, st.u_app, st.diag, cyc)
+    out["whole_step_compiled_no_velocity_sensor"] = dict(_pct(cyc / ghz), cycle_counter_ghz=ghz,
+                                                         latched=bool(st.latched))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration", type=float, default=60.0,
@@ -233,6 +285,7 @@ def main() -> None:
     entry = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
              "machine": machine()}
     entry["step"] = step_times(args.duration)
+    entry["observer"] = observer_times(args.duration)
     entry["build"] = {"after": build_times(SRC)}
     if args.baseline_src is not None:
         entry["build"]["before"] = build_times(args.baseline_src)

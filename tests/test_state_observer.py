@@ -75,7 +75,7 @@ def test_compiled_step_equals_scipy_dlsim():
     (scipy.signal.dlsim): z+ = Ad (I - M C) z + Ad M x + Bd F,  z_hat = (I - M C) z + M x."""
     bench = load_bench()
     theta0 = load_scenario("nominal").initial_estimates.si()
-    op = so.params(load_observer("kalman"), bench, theta0, DT)
+    op = so.params(load_observer("kalman"), bench, theta0, DT, (10.0, 9000.0))
     os = so.STATE.zeros()
     a1, a2 = areas(bench.test_cylinder)
     lp = np.zeros(64)
@@ -91,18 +91,19 @@ def test_compiled_step_equals_scipy_dlsim():
     y = np.zeros(ix.N_MEAS)
     y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[0], p1[0], p2[0]
     f_ni = 2e3 * np.cos(2 * np.pi * 1.5 * t) + 150.0 * rng.standard_normal(n)
-    so.init_state(op, os, y, lp, f_ni[0])
+    so.init_state(op, os, y, lp, f_ni[0], 7000.0)
     z0 = os[so.Q_Z:so.Q_Z + 3].copy()
     ym = np.zeros(ix.N_MEAS)
     ye = np.zeros(ix.N_MEAS)
     out = np.zeros((n, 3))
     for k in range(n):
         y[ix.Y_POS], y[ix.Y_P1], y[ix.Y_P2] = x[k], p1[k], p2[k]
-        so.step(op, os, y, lp, f_ni[k], ym, ye)
+        so.step(op, os, y, lp, f_ni[k], 7000.0, ym, ye)
         out[k] = os[so.Q_OUT:so.Q_OUT + 3]
-    ad = op[so.O_AD:so.O_AD + 9].reshape(3, 3)
-    bd = op[so.O_BD:so.O_BD + 3]
-    m = op[so.O_GAIN:so.O_GAIN + 3]
+    coef = os[so.Q_COEF:so.Q_COEF + so.N_COEF]  # the schedule at 7000 kg
+    ad = coef[:9].reshape(3, 3)
+    bd = coef[9:12]
+    m = coef[12:15]
     c = np.array([[1.0, 0.0, 0.0]])
     imc = np.eye(3) - np.outer(m, c[0])
     sys_ = (ad @ imc, np.column_stack([ad @ m, bd]), imc, np.column_stack([m, np.zeros(3)]),
@@ -110,6 +111,33 @@ def test_compiled_step_equals_scipy_dlsim():
     f = p1 * a1 - p2 * a2 - f_ni  # load_force_input of the preset
     _, ref, _ = signal.dlsim(sys_, np.column_stack([x, f]), x0=z0)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+
+
+def test_gain_schedule_against_the_exact_design():
+    """At a grid mass the schedule is that mass's scipy design; between grid masses the
+    interpolated gain stays within 5 % of the exact design (and the filter stable)."""
+    bench = load_bench()
+    theta0 = load_scenario("nominal").initial_estimates.si()
+    sched = load_observer("kalman").model_copy(update={"mass_source": "theta1_hat"})
+    op = so.params(sched, bench, theta0, DT, (10.0, 9000.0))
+    os = so.STATE.zeros()
+    grid = so.mass_grid(10.0, 9000.0)
+    a1, a2 = areas(bench.test_cylinder)
+    a3, a4 = areas(bench.load_cylinder)
+    s = bench.sensors
+    f_sig = math.sqrt(((s.test_pressure_sigma_bar * 1e5) ** 2) * (a1 ** 2 + a2 ** 2)
+                      + ((s.load_pressure_sigma_bar * 1e5) ** 2) * (a3 ** 2 + a4 ** 2))
+    for m, exact_grid in ((grid[7], True), (math.sqrt(grid[20] * grid[21]), False),
+                          (25.0, False), (6525.0, False)):
+        so.schedule(op, os, m)
+        coef = os[so.Q_COEF:so.Q_COEF + so.N_COEF]
+        d = so.kalman_design(m, theta0[1], f_sig, 316.0, 1e-4, DT)
+        tol = 1e-9 if exact_grid else 0.05
+        np.testing.assert_allclose(coef[12:15], d["gain"], rtol=tol)
+        np.testing.assert_allclose(coef[:9], d["ad"].ravel(), rtol=tol, atol=1e-12)
+        eig = np.linalg.eigvals((np.eye(3) - np.outer(coef[12:15], [1, 0, 0]))
+                                @ coef[:9].reshape(3, 3))
+        assert np.all(np.abs(eig) < 1.0)
 
 
 # --- against the truth on simulated data ------------------------------------------------------

@@ -36,9 +36,13 @@ class ObserverSettings(BaseModel):
 
     kind: Literal["kalman", "thesis_rig"] = Field(
         default="kalman", description="what replaces the velocity when it is not measured")
+    mass_source: Literal["initial_estimate", "theta1_hat"] = Field(
+        default="initial_estimate",
+        description="mass of the filter's model: the controller's initial theta1 (fixed), or "
+                    "the IARC's theta1_hat of each sample (gain-scheduled over theta1's range)")
     mass_kg: float | None = Field(
         default=None, gt=0, le=1e6,
-        description="mass of the filter's model [kg]; None: the controller's initial theta1")
+        description="fixed mass of the filter's model [kg]; overrides mass_source")
     viscous_ns_m: float | None = Field(
         default=None, ge=0, le=1e7,
         description="viscous friction of the model [Ns/m]; None: the initial theta2")

@@ -162,7 +162,7 @@ def init_filters(cp, cs, cw, y, r):
     os = cs[S_OBS:S_OBS + obs.N_OS]
     ym = cw[W_YL:W_YL + ix.N_MEAS]
     f_ni = y[ix.Y_P3] * cp[P_A3] - y[ix.Y_P4] * cp[P_A4]  # at rest: no emulated inertia
-    obs.init_state(op, os, y, lp, f_ni)
+    obs.init_state(op, os, y, lp, f_ni, cs[S_THETA])
     for i in range(ix.N_MEAS):
         ym[i] = y[i]
     if op[obs.O_VS] < 0.5:  # no velocity sensor: start at rest
@@ -201,7 +201,8 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     os = cs[S_OBS:S_OBS + obs.N_OS]
     ym = cw[W_YL:W_YL + ix.N_MEAS]
     ye = cw[W_YE:W_YE + ix.N_MEAS]
-    obs.step(op, os, y, lp, f_load - csched_k[CS_M_EMU] * r[ix.R_ACC], ym, ye)
+    # the model's mass: theta1_hat of the previous sample
+    obs.step(op, os, y, lp, f_load - csched_k[CS_M_EMU] * r[ix.R_ACC], cs[S_THETA], ym, ye)
     # 2. estimator (7.2) on raw measurements and the previous test-valve command
     th = cs[S_THETA:S_THETA + 7]
     dth = cs[S_DTHETA:S_DTHETA + 7]

@@ -6,7 +6,9 @@ Model (the IARC's own mechanical equation, (5.1) with (7.77)'s regressor)::
     m v' = F - b v + d,        F = A1 p1 - A2 p2 - (F_load - m_emu a_ref)
     d' = w                     (random walk: load-force error, Coulomb friction, D1n, mass error)
 
-with m, b = the controller's initial theta1, theta2 (or the preset's values), F_load = A3 p3
+with m = the controller's initial theta1 (its prior M_eq, the same in both load modes; or,
+``mass_source = "theta1_hat"``, the IARC's estimate of each sample), b = its initial theta2
+(or the preset's values), F_load = A3 p3
 - A4 p4 the load cylinder's measured force and m_emu a_ref the inertia it is told to emulate
 (B.2). The same equation holds in both load modes: with the force-controlled load the
 plant is 25 kg + the load force, which is m_emu a_ref plus everything else the load cylinder
@@ -14,11 +16,13 @@ does (emulated friction, force-controller error: measured, so in F); in "ideal" 
 emulated mass is in the plant (m_emu = 0 for the controller) and F_load is the small force
 of the load cylinder tracking zero. d absorbs the rest (mass error, friction, D1n).
 
-Design (offline, :func:`design`): zero-order-hold discretisation with
-``scipy.signal.cont2discrete``, steady-state prior covariance from
-``scipy.linalg.solve_discrete_are``; noise from the bench's sensor sigmas (ch. 11 intro) and
-the preset's random-walk intensity. The compiled :func:`step` only does the correct / predict
-arithmetic of the current-estimate form (a few dozen flops, no allocation)::
+Design (offline, :func:`params`): for each mass of a log-spaced grid over theta1's range,
+zero-order-hold discretisation with ``scipy.signal.cont2discrete`` and the steady-state prior
+covariance from ``scipy.linalg.solve_discrete_are`` (:func:`kalman_design`); noise from the
+bench's sensor sigmas (ch. 11 intro) and the preset's random-walk intensity. The compiled
+:func:`step` interpolates Ad, Bd, M at the current mass (linear in log mass) and does the
+correct / predict arithmetic of the current-estimate form (a few dozen flops, no
+allocation)::
 
     z_k|k   = z_k|k-1 + M (x_meas,k - z_k|k-1[0])
     z_k+1|k = Ad z_k|k + Bd F_k
@@ -50,6 +54,8 @@ KIND_KALMAN = 0
 KIND_RIG = 1
 KINDS = {"kalman": KIND_KALMAN, "thesis_rig": KIND_RIG}
 N_Z = 3  # x, v, d
+N_M = 24  # masses of the gain schedule (log-spaced over theta1's range)
+N_COEF = N_Z * N_Z + 2 * N_Z  # Ad, Bd, M per grid mass
 
 PARAMS = Layout("observer_params", [
     Field("kind", 1, "code", "0: Kalman estimate replaces v; 1: ch. 12.1 rig pipeline"),
@@ -58,9 +64,11 @@ PARAMS = Layout("observer_params", [
     Field("x_from_estimate", 1, "flag", "1: without velocity, the law gets x_hat too"),
     Field("load_force", 1, "flag", "1: F also takes the load cylinder's measured force "
           "less its emulated inertia"),
-    Field("ad", N_Z * N_Z, "-", "discrete A of (x, v, d), row major (ZOH)"),
-    Field("bd", N_Z, "-", "discrete B of the force input F [per N]"),
-    Field("gain", N_Z, "SI", "steady-state Kalman gain M (current-estimate form)"),
+    Field("table", N_M * N_COEF, "SI", "per grid mass: discrete A (row major, ZOH), B of F "
+          "[per N], steady-state Kalman gain M (current-estimate form)"),
+    Field("log_m0", 1, "ln kg", "log of the first grid mass"),
+    Field("dlog_m", 1, "-", "log spacing of the mass grid"),
+    Field("mass_fixed", 1, "kg", "> 0: this mass; 0: the IARC's theta1_hat"),
     Field("moving_thr", 1, "m/s", "|v_hat| above which a frozen / zero reading is suspect"),
     Field("suspect_n", 1, "samples", "consecutive suspect samples that latch the failure"),
     Field("dt", 1, "s", "sample period of the design"),
@@ -70,6 +78,7 @@ PARAMS = Layout("observer_params", [
 STATE = Layout("observer_state", [
     Field("z", N_Z, "SI", "prior estimate (x [m], v [m/s], d [N]) for this sample"),
     Field("x_prev", 1, "m", "previous measured position (rig pipeline difference)"),
+    Field("coef", N_COEF, "SI", "Ad, Bd, M interpolated at the current mass"),
     Field("lp_z", 1, "m/s", "rig pipeline velocity filter state"),
     Field("failed", 1, "flag", "1: the velocity sensor was declared failed (latched)"),
     Field("fail_k", 1, "sample", "sample at which it was declared failed; -1: never"),
@@ -85,9 +94,10 @@ O_VS = PARAMS.offset("velocity_sensor")
 O_DETECT = PARAMS.offset("detect")
 O_XEST = PARAMS.offset("x_from_estimate")
 O_LOADF = PARAMS.offset("load_force")
-O_AD = PARAMS.offset("ad")
-O_BD = PARAMS.offset("bd")
-O_GAIN = PARAMS.offset("gain")
+O_TAB = PARAMS.offset("table")
+O_LM0 = PARAMS.offset("log_m0")
+O_DLM = PARAMS.offset("dlog_m")
+O_MFIX = PARAMS.offset("mass_fixed")
 O_THR = PARAMS.offset("moving_thr")
 O_NSUS = PARAMS.offset("suspect_n")
 O_DT = PARAMS.offset("dt")
@@ -95,6 +105,7 @@ O_LPB = PARAMS.offset("lp_b")
 O_LPA = PARAMS.offset("lp_a")
 Q_Z = STATE.offset("z")
 Q_XPREV = STATE.offset("x_prev")
+Q_COEF = STATE.offset("coef")
 Q_LPZ = STATE.offset("lp_z")
 Q_FAILED = STATE.offset("failed")
 Q_FAILK = STATE.offset("fail_k")
@@ -135,8 +146,15 @@ def kalman_design(mass: float, viscous: float, force_sigma: float, walk: float,
     return {"ad": ad, "bd": bd[:, 0], "gain": m[:, 0], "p": p, "c": c}
 
 
-def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
-    """Pack :class:`~hydraulic_ftc.config.observer.ObserverSettings` for the step."""
+def mass_grid(m_min: float, m_max: float) -> np.ndarray:
+    """The N_M log-spaced masses of the gain schedule [kg]."""
+    return np.geomspace(m_min, m_max, N_M)
+
+
+def params(settings, bench, theta0: np.ndarray, dt: float,
+           mass_range: tuple[float, float] = (10.0, 9000.0)) -> np.ndarray:
+    """Pack :class:`~hydraulic_ftc.config.observer.ObserverSettings` for the step: one
+    Kalman design per mass of :func:`mass_grid` over ``mass_range`` (theta1's range)."""
     from hydraulic_ftc.config.derived import areas
     from hydraulic_ftc.config.observer import load_observer
     from hydraulic_ftc.dsp import c2d_tf
@@ -144,7 +162,9 @@ def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
     s = load_observer(settings)
     sens = bench.sensors
     a1, a2 = areas(bench.test_cylinder)
-    mass = s.mass_kg if s.mass_kg is not None else float(theta0[0])
+    for m_fix in (s.mass_kg, float(theta0[0])):
+        if m_fix is not None:
+            mass_range = (min(mass_range[0], m_fix), max(mass_range[1], m_fix))
     visc = s.viscous_ns_m if s.viscous_ns_m is not None else max(float(theta0[1]), 0.0)
     sp = sens.test_pressure_sigma_bar * 1e5
     sl = sens.load_pressure_sigma_bar * 1e5 if s.load_force_input else 0.0
@@ -153,17 +173,28 @@ def params(settings, bench, theta0: np.ndarray, dt: float) -> np.ndarray:
         math.sqrt((sp * a1) ** 2 + (sp * a2) ** 2 + (sl * a3) ** 2 + (sl * a4) ** 2), 1.0)
     x_sig = 1e-3 * (s.position_sigma_mm if s.position_sigma_mm is not None else max(
         sens.position_sigma_mm, 1e-3))
-    d = kalman_design(mass, visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
+    grid = mass_grid(*mass_range)
     op = PARAMS.zeros()
+    tab = PARAMS.view(op, "table").reshape(N_M, N_COEF)
+    for i, m in enumerate(grid):
+        d = kalman_design(float(m), visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
+        tab[i, :9] = d["ad"].ravel()
+        tab[i, 9:12] = d["bd"]
+        tab[i, 12:15] = d["gain"]
+    op[O_LM0] = math.log(grid[0])
+    op[O_DLM] = math.log(grid[1] / grid[0])
+    if s.mass_kg is not None:
+        op[O_MFIX] = s.mass_kg
+    elif s.mass_source == "initial_estimate":
+        op[O_MFIX] = float(theta0[0])
+    else:
+        op[O_MFIX] = 0.0  # theta1_hat, sample by sample
     op[O_KIND] = KINDS[s.kind]
     op[O_VS] = 1.0 if sens.velocity_sensor else 0.0
     # the E.2.1 differentiator is the thesis's own replacement of the sensor: not watched
     op[O_DETECT] = 1.0 if (s.detect_failure and not sens.velocity_from_position) else 0.0
     op[O_XEST] = 1.0 if s.position_from_estimate else 0.0
     op[O_LOADF] = 1.0 if s.load_force_input else 0.0
-    PARAMS.view(op, "ad")[:] = d["ad"].ravel()
-    PARAMS.view(op, "bd")[:] = d["bd"]
-    PARAMS.view(op, "gain")[:] = d["gain"]
     op[O_THR] = s.moving_threshold_mm_s * 1e-3
     op[O_NSUS] = s.suspect_samples
     op[O_DT] = dt
@@ -186,7 +217,24 @@ def describe(settings) -> dict:
 
 
 @njit(cache=True, error_model="numpy")
-def init_state(op, os, y, lp, f_load_ni):
+def schedule(op, os, mass):
+    """Ad, Bd, M at ``mass`` (linear in log mass between grid points) into os.coef."""
+    m = op[O_MFIX] if op[O_MFIX] > 0.0 else mass
+    u = (math.log(max(m, 1e-3)) - op[O_LM0]) / op[O_DLM]
+    i = int(math.floor(u))
+    if i < 0:
+        i = 0
+    if i > N_M - 2:
+        i = N_M - 2
+    w = min(max(u - i, 0.0), 1.0)
+    a = O_TAB + N_COEF * i
+    b = a + N_COEF
+    for j in range(N_COEF):
+        os[Q_COEF + j] = (1.0 - w) * op[a + j] + w * op[b + j]
+
+
+@njit(cache=True, error_model="numpy")
+def init_state(op, os, y, lp, f_load_ni, mass):
     """At the first measurement: rod at rest at x_meas (or at v_meas if measured and finite),
     d balancing the measured pressure force (no start transient)."""
     x0 = y[ix.Y_POS]
@@ -196,6 +244,7 @@ def init_state(op, os, y, lp, f_load_ni):
     f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
     if op[O_LOADF] > 0.5:
         f -= f_load_ni
+    schedule(op, os, mass)
     os[Q_Z] = x0
     os[Q_Z + 1] = v0
     # at rest the model's force balance 0 = F + d
@@ -212,11 +261,12 @@ def init_state(op, os, y, lp, f_load_ni):
 
 
 @njit(cache=True, error_model="numpy")
-def step(op, os, y, lp, f_load_ni, ym, ye):
+def step(op, os, y, lp, f_load_ni, mass, ym, ye):
     """One sample: Kalman correct + predict, failure check, and the measurement vectors.
 
     ``f_load_ni`` [N]: the load cylinder's measured force less the inertia it emulates
     (m_emu a_ref of (B.2)); with ``load_force`` set, F = A1 p1 - A2 p2 - f_load_ni.
+    ``mass`` [kg]: the model's mass now (the IARC's theta1_hat), unless the preset fixes it.
 
     ``ym`` (for the law's input filters) and ``ye`` (for the ch. 7.2 estimator) are written
     as copies of ``y`` with position / velocity replaced when the velocity is not measured.
@@ -226,15 +276,17 @@ def step(op, os, y, lp, f_load_ni, ym, ye):
     f = y[ix.Y_P1] * lp[IP_A1] - y[ix.Y_P2] * lp[IP_A2]
     if op[O_LOADF] > 0.5:
         f -= f_load_ni
+    schedule(op, os, mass)
+    c = Q_COEF
     # correct (current estimate)
     innov = x_m - os[Q_Z]
-    zx = os[Q_Z] + op[O_GAIN] * innov
-    zv = os[Q_Z + 1] + op[O_GAIN + 1] * innov
-    zd = os[Q_Z + 2] + op[O_GAIN + 2] * innov
+    zx = os[Q_Z] + os[c + 12] * innov
+    zv = os[Q_Z + 1] + os[c + 13] * innov
+    zd = os[Q_Z + 2] + os[c + 14] * innov
     # predict for the next sample
     for i in range(N_Z):
-        os[Q_Z + i] = (op[O_AD + 3 * i] * zx + op[O_AD + 3 * i + 1] * zv
-                       + op[O_AD + 3 * i + 2] * zd + op[O_BD + i] * f)
+        os[Q_Z + i] = (os[c + 3 * i] * zx + os[c + 3 * i + 1] * zv
+                       + os[c + 3 * i + 2] * zd + os[c + 9 + i] * f)
     # is the measured velocity usable?
     v_m = y[ix.Y_VEL]
     resid = 0.0
