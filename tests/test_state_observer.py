@@ -264,3 +264,36 @@ def test_configuration_errors():
     with pytest.raises(ConfigError, match="unchecked_channels"):
         SupervisorSettings(unchecked_channels=("speed",))
     assert load_bench().sensors.velocity_sensor is True  # default keeps old bench files valid
+
+
+# --- the campaign by sensor set (CLI) ---------------------------------------------------------
+
+
+def test_campaign_sensor_sets_cli(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from hydraulic_ftc.cli import app
+
+    out = tmp_path / "ss"
+    r = CliRunner().invoke(app, ["campaign", "--sensor-sets", "velocity_sensor,estimator",
+                                 "--scenarios", "nominal,velocity_sensor_failure",
+                                 "--trajectories", "sine", "--duration", "24",
+                                 "--load-mode", "ideal", "--workers", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "sensor_sets.json").read_text())
+    rows = {(c["scenario"], c["sensor_set"]): c for c in doc["cases"]}
+    assert len(rows) == 4 and all(c["load_mode"] == "ideal" for c in doc["cases"])
+    with_s = rows[("nominal", "velocity_sensor")]["rms_position_error_mm"]
+    without = rows[("nominal", "estimator")]["rms_position_error_mm"]
+    assert without <= 1.5 * with_s
+    assert rows[("nominal", "estimator")]["velocity_from_estimate_share"] == 1.0
+    assert rows[("nominal", "velocity_sensor")]["velocity_from_estimate_share"] == 0.0
+    assert 0 <= rows[("velocity_sensor_failure", "velocity_sensor")][
+        "velocity_failure_detected_after_s"] < 0.01
+    md = (out / "sensor_sets.md").read_text()
+    assert "| nominal |" in md and "x)" in md
+    bad = CliRunner().invoke(app, ["campaign", "--sensor-sets", "velocity_sensor,nope",
+                                   "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and "--sensor-sets" in bad.output
