@@ -162,9 +162,6 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
     s = load_observer(settings)
     sens = bench.sensors
     a1, a2 = areas(bench.test_cylinder)
-    for m_fix in (s.mass_kg, float(theta0[0])):
-        if m_fix is not None:
-            mass_range = (min(mass_range[0], m_fix), max(mass_range[1], m_fix))
     visc = s.viscous_ns_m if s.viscous_ns_m is not None else max(float(theta0[1]), 0.0)
     sp = sens.test_pressure_sigma_bar * 1e5
     sl = sens.load_pressure_sigma_bar * 1e5 if s.load_force_input else 0.0
@@ -189,6 +186,13 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
         op[O_MFIX] = float(theta0[0])
     else:
         op[O_MFIX] = 0.0  # theta1_hat, sample by sample
+    if op[O_MFIX] > 0.0:  # a fixed mass: its exact design in row 0, no interpolation
+        d = kalman_design(float(op[O_MFIX]), visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig,
+                          dt)
+        tab[:] = 0.0
+        tab[0, :9] = d["ad"].ravel()
+        tab[0, 9:12] = d["bd"]
+        tab[0, 12:15] = d["gain"]
     op[O_KIND] = KINDS[s.kind]
     op[O_VS] = 1.0 if sens.velocity_sensor else 0.0
     # the E.2.1 differentiator is the thesis's own replacement of the sensor: not watched
@@ -218,9 +222,13 @@ def describe(settings) -> dict:
 
 @njit(cache=True, error_model="numpy")
 def schedule(op, os, mass):
-    """Ad, Bd, M at ``mass`` (linear in log mass between grid points) into os.coef."""
-    m = op[O_MFIX] if op[O_MFIX] > 0.0 else mass
-    u = (math.log(max(m, 1e-3)) - op[O_LM0]) / op[O_DLM]
+    """Ad, Bd, M at ``mass`` (linear in log mass between grid points) into os.coef; a
+    fixed mass (``mass_fixed`` > 0) has its own exact design in row 0."""
+    if op[O_MFIX] > 0.0:
+        for j in range(N_COEF):
+            os[Q_COEF + j] = op[O_TAB + j]
+        return
+    u = (math.log(max(mass, 1e-3)) - op[O_LM0]) / op[O_DLM]
     i = int(math.floor(u))
     if i < 0:
         i = 0
