@@ -245,7 +245,7 @@ def observer_times(duration: float) -> dict:
     def obs_loop(op, os, ys, lp, ym, ye, out):
         for k in range(ys.shape[0]):
             c0 = cycles()
-            so.step(op, os, ys[k], lp, 0.0, ym, ye)
+            so.step(op, os, ys[k], lp, 0.0, 7000.0, ym, ye)
             out[k] = cycles() - c0
 
     op = params.cp[ic.P_OBS:ic.P_OBS + so.N_OP].copy()
@@ -255,7 +255,7 @@ def observer_times(duration: float) -> dict:
     cyc = np.zeros(n, dtype=np.int64)
     for _ in range(2):  # compile + warm, then measure
         os_ = so.STATE.zeros()
-        so.init_state(op, os_, ys[0], lp, 0.0)
+        so.init_state(op, os_, ys[0], lp, 0.0, 7000.0)
         obs_loop(op, os_, ys, lp, ym, ye, cyc)
     out = {"inputs": f"recorded IARC run without velocity sensor, nominal, sine {duration:g} s"}
     out["observer_step_compiled"] = dict(_pct(cyc / ghz), cycle_counter_ghz=ghz)
