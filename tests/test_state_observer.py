@@ -140,6 +140,30 @@ def test_gain_schedule_against_the_exact_design():
         assert np.all(np.abs(eig) < 1.0)
 
 
+def test_a_repeated_sample_is_predicted_not_corrected():
+    """The runtime steps on the last measurement when no datagram came: the observer then
+    only predicts (a repeated noisy sample carries no new information)."""
+    bench = load_bench()
+    theta0 = load_scenario("nominal").initial_estimates.si()
+    op = so.params(load_observer("kalman"), bench, theta0, DT, (10.0, 9000.0))
+    os = so.STATE.zeros()
+    from hydraulic_ftc.control.iarc import IP_A1, IP_A2
+
+    lp = np.zeros(64)
+    lp[IP_A1], lp[IP_A2] = areas(bench.test_cylinder)
+    y = np.zeros(ix.N_MEAS)
+    y[ix.Y_POS], y[ix.Y_VEL], y[ix.Y_P1], y[ix.Y_P2] = 0.01, 0.05, 90e5, 100e5
+    ym, ye = np.zeros(ix.N_MEAS), np.zeros(ix.N_MEAS)
+    so.init_state(op, os, y, lp, 0.0, 7000.0)
+    so.step(op, os, y, lp, 0.0, 7000.0, ym, ye)
+    y[ix.Y_POS] = 0.0105  # a new sample, then the same again
+    so.step(op, os, y, lp, 0.0, 7000.0, ym, ye)
+    prior = os[so.Q_Z:so.Q_Z + 3].copy()
+    so.step(op, os, y, lp, 0.0, 7000.0, ym, ye)
+    np.testing.assert_array_equal(os[so.Q_OUT:so.Q_OUT + 3], prior)  # no correction
+    assert os[so.Q_FAILED] == 0.0  # a repeated v_meas of a stale sample is no failure
+
+
 # --- against the truth on simulated data ------------------------------------------------------
 
 

@@ -84,6 +84,8 @@ STATE = Layout("observer_state", [
     Field("fail_k", 1, "sample", "sample at which it was declared failed; -1: never"),
     Field("suspect", 1, "samples", "consecutive suspect samples"),
     Field("v_prev", 1, "m/s", "previous measured velocity (frozen test)"),
+    Field("y_prev", 3, "SI", "previous x, p1, p2 (a repeated sample is stale: runtime)"),
+    Field("dx_prev", 1, "m/s", "previous position difference (rig pipeline)"),
     Field("k", 1, "sample", "samples so far"),
     Field("out", 6, "SI", "x_hat, v_hat, d_hat, residual, velocity from estimate, failed"),
 ])
@@ -111,6 +113,8 @@ Q_FAILED = STATE.offset("failed")
 Q_FAILK = STATE.offset("fail_k")
 Q_SUS = STATE.offset("suspect")
 Q_VPREV = STATE.offset("v_prev")
+Q_YPREV = STATE.offset("y_prev")
+Q_DXPREV = STATE.offset("dx_prev")
 Q_K = STATE.offset("k")
 Q_OUT = STATE.offset("out")
 OUT_NAMES = (("x_hat", "m"), ("v_hat", "m/s"), ("d_hat", "N"), ("v_residual", "m/s"),
@@ -263,6 +267,9 @@ def init_state(op, os, y, lp, f_load_ni, mass):
     os[Q_FAILK] = -1.0
     os[Q_SUS] = 0.0
     os[Q_VPREV] = np.nan
+    for i in range(3):
+        os[Q_YPREV + i] = np.nan
+    os[Q_DXPREV] = 0.0
     os[Q_K] = 0.0
     for i in range(N_OUT):
         os[Q_OUT + i] = 0.0
@@ -286,8 +293,15 @@ def step(op, os, y, lp, f_load_ni, mass, ym, ye):
         f -= f_load_ni
     schedule(op, os, mass)
     c = Q_COEF
+    # the runtime steps on the last measurement when no new datagram came: a repeated
+    # (x, p1, p2), which a noisy sensor never gives, is no new information: predict only
+    stale = (x_m == os[Q_YPREV] and y[ix.Y_P1] == os[Q_YPREV + 1]
+             and y[ix.Y_P2] == os[Q_YPREV + 2])
+    os[Q_YPREV] = x_m
+    os[Q_YPREV + 1] = y[ix.Y_P1]
+    os[Q_YPREV + 2] = y[ix.Y_P2]
     # correct (current estimate)
-    innov = x_m - os[Q_Z]
+    innov = 0.0 if stale else x_m - os[Q_Z]
     zx = os[Q_Z] + os[c + 12] * innov
     zv = os[Q_Z + 1] + os[c + 13] * innov
     zd = os[Q_Z + 2] + os[c + 14] * innov
@@ -310,7 +324,9 @@ def step(op, os, y, lp, f_load_ni, mass, ym, ye):
                 # a noisy sensor never repeats its value nor reads exactly 0 while the rod
                 # moves: a frozen or dead sensor does (model-free, so no false alarm when the
                 # model is off in a fast transient)
-                if abs(zv) > op[O_THR] and (v_m == os[Q_VPREV] or v_m == 0.0):
+                if stale:  # a repeated sample repeats v_meas too: not a frozen sensor
+                    use_est = os[Q_OUT + 4] > 0.5  # keep the last sample's choice
+                elif abs(zv) > op[O_THR] and (v_m == os[Q_VPREV] or v_m == 0.0):
                     os[Q_SUS] += 1.0
                     use_est = True  # a suspect sample: the estimate at once
                     if os[Q_SUS] >= op[O_NSUS]:
@@ -325,7 +341,8 @@ def step(op, os, y, lp, f_load_ni, mass, ym, ye):
     for i in range(ix.N_MEAS):
         ym[i] = y[i]
         ye[i] = y[i]
-    dx = (x_m - os[Q_XPREV]) / op[O_DT]
+    dx = os[Q_DXPREV] if stale else (x_m - os[Q_XPREV]) / op[O_DT]
+    os[Q_DXPREV] = dx
     # the rig pipeline's estimator velocity runs every sample (its filter stays current)
     v_rig = op[O_LPB] * dx + os[Q_LPZ]
     os[Q_LPZ] = op[O_LPB + 1] * dx - op[O_LPA + 1] * v_rig

@@ -538,7 +538,8 @@ class RigLoop:
         y = self.rp[ck.RP_GAIN:ck.RP_GAIN + 8] * self.raw + self.rp[ck.RP_OFFSET:ck.RP_OFFSET + 8]
         if self.minfo[MI_SEQ] == 0:
             raise ConfigError("no measurement received from the bench yet")
-        if not np.all(np.isfinite(y)):
+        checked = self.sp[sv.SP_CHECKED:sv.SP_CHECKED + 8] > 0.5  # v_meas: no sensor
+        if not np.all(np.isfinite(y[checked])):
             raise ConfigError("a measurement is not finite")
         if y[ix.Y_PS] < self.rp[ck.RP_MIN_PS]:
             raise ConfigError(f"supply pressure {y[ix.Y_PS] * 1e-5:.1f} bar is below "
