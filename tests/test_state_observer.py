@@ -321,3 +321,49 @@ def test_campaign_sensor_sets_cli(tmp_path):
     bad = CliRunner().invoke(app, ["campaign", "--sensor-sets", "velocity_sensor,nope",
                                    "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--sensor-sets" in bad.output
+
+
+# --- the runtime on a bench without a velocity sensor -----------------------------------------
+
+
+def test_rig_runs_without_velocity_sensor(tmp_path):
+    """`hftc rig run` with `velocity_sensor = false`: the same compiled step on live
+    measurements (virtual bench over UDP); the velocity channel is NaN, the supervisor and the
+    start check leave it out, the law runs on the estimate. Bounds as tests/test_rig_e2e.py
+    (median tight, RMS loose: a loaded machine can stall the loop)."""
+    import os
+    import subprocess
+    import sys
+
+    from hydraulic_ftc.cli_rig import free_udp_port
+    from hydraulic_ftc.config.loader import DATA_DIR
+    from hydraulic_ftc.rig.recorder import read_parquet
+
+    text = (DATA_DIR / "aau_bench.toml").read_text()
+    assert "velocity_from_position = false" in text
+    bench = tmp_path / "no_velocity_sensor.toml"
+    bench.write_text(text.replace("velocity_from_position = false",
+                                  "velocity_from_position = false\nvelocity_sensor = false", 1))
+    st = tmp_path / "settings.toml"
+    st.write_text("[limits]\ncommand_limit_samples = 500\nlate_window_max = 1000\n"
+                  "late_trip_ms = 2000.0\nlost_periods_max = 2000\n")
+    out = tmp_path / "run"
+    env = dict(os.environ)
+    src = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "src"))
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.run([sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig",
+                        "run", "--bench", str(bench), "--duration", "6", "--record", str(out),
+                        "--settings", str(st), "--bench-port", str(free_udp_port()),
+                        "--listen-port", str(free_udp_port())],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    import json
+
+    doc = json.loads((out / "summary.json").read_text())
+    assert not doc["latches"]
+    assert doc["tracking"]["median_abs_position_error_mm"] < 0.4  # measured 0.18
+    assert doc["tracking"]["rms_position_error_mm"] < 3.0
+    d = read_parquet(out / "recording.parquet")
+    moving = d["mode"] == 2
+    assert np.all(np.isnan(d["v_meas"]))
+    assert np.all(d["velocity_from_estimate"][moving] == 1.0)
