@@ -321,6 +321,20 @@ def test_campaign_sensor_sets_cli(tmp_path):
     bad = CliRunner().invoke(app, ["campaign", "--sensor-sets", "velocity_sensor,nope",
                                    "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--sensor-sets" in bad.output
+    # hftc simulate --observer picks the preset; a bad name is refused, nothing written
+    r = CliRunner().invoke(app, ["simulate", "--scenario", "nominal", "--duration", "3",
+                                 "--observer", "thesis_rig", "--no-plot",
+                                 "--out", str(tmp_path / "rig")])
+    assert r.exit_code == 0, r.output
+    meta = json.loads((tmp_path / "rig" / "summary.json").read_text())
+    assert "thesis_rig" in json.dumps(meta)
+    r = CliRunner().invoke(app, ["simulate", "--scenario", "nominal", "--observer", "nope",
+                                 "--out", str(tmp_path / "nope")])
+    assert r.exit_code == 2 and "observer preset" in r.output
+    assert not (tmp_path / "nope").exists()
+    r = CliRunner().invoke(app, ["simulate", "--observer", "kalman",
+                                 "--out", str(tmp_path / "base")])
+    assert r.exit_code == 2 and "--observer" in r.output  # the baseline has no observer
 
 
 # --- the runtime on a bench without a velocity sensor -----------------------------------------

@@ -93,6 +93,10 @@ def simulate(
     load_mode: Annotated[
         str | None, typer.Option(help="force_controller | ideal (default: the scenario's)")
     ] = None,
+    observer: Annotated[str | None, typer.Option(
+        help="IARC state-observer preset or TOML: kalman (default) | thesis_rig (ch. 12.1); "
+             "used where the bench has no velocity sensor (docs/velocity_estimation.md)")
+    ] = None,
     bench: Annotated[Path | None, typer.Option(help="bench TOML (default: AAU bench)")] = None,
     plant_bench: PlantBenchOpt = None,
     valves: Annotated[
@@ -114,14 +118,15 @@ def simulate(
     try:
         with handle_signals():
             _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
-                      load_mode, bench, valves, supply, noise, seed, out, plot, plant_bench)
+                      load_mode, bench, valves, supply, noise, seed, out, plot, plant_bench,
+                      observer)
     except KeyboardInterrupt as e:
         _interrupted(e)
 
 
 def _simulate(trajectory, duration, controller, scenario, gains, estimator, ranges,
               load_mode, bench, valves, supply, noise, seed, out, plot,
-              plant_bench=None) -> None:
+              plant_bench=None, observer=None) -> None:
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from hydraulic_ftc import trajectories as tr
@@ -139,7 +144,8 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
             raise ConfigError("--load-mode must be force_controller or ideal")
         iarc_run = scenario is not None or controller == "iarc"
         given = [f"--{k}" for k, v in (("gains", gains), ("estimator", estimator),
-                                       ("ranges", ranges)) if v is not None]
+                                       ("ranges", ranges), ("observer", observer))
+                 if v is not None]
         if not iarc_run and given:
             raise ConfigError(f"{', '.join(given)} set(s) the IARC controller, but this run "
                               f"uses --controller {controller}; add --controller iarc (or a "
@@ -188,6 +194,12 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
                 gains=gains or IARC_DEFAULTS["gains"],
                 estimator=estimator or IARC_DEFAULTS["estimator"],
                 ranges=ranges or IARC_DEFAULTS["ranges"]))
+            if observer is not None:
+                from dataclasses import replace as _replace
+
+                from hydraulic_ftc.config.observer import load_observer
+
+                iarc = _replace(iarc, observer=load_observer(observer))
         with Progress(
             SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
             console=err_console, transient=True,
