@@ -177,11 +177,6 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
     grid = mass_grid(*mass_range)
     op = PARAMS.zeros()
     tab = PARAMS.view(op, "table").reshape(N_M, N_COEF)
-    for i, m in enumerate(grid):
-        d = kalman_design(float(m), visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
-        tab[i, :9] = d["ad"].ravel()
-        tab[i, 9:12] = d["bd"]
-        tab[i, 12:15] = d["gain"]
     op[O_LM0] = math.log(grid[0])
     op[O_DLM] = math.log(grid[1] / grid[0])
     if s.mass_kg is not None:
@@ -190,13 +185,13 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
         op[O_MFIX] = float(theta0[0])
     else:
         op[O_MFIX] = 0.0  # theta1_hat, sample by sample
-    if op[O_MFIX] > 0.0:  # a fixed mass: its exact design in row 0, no interpolation
-        d = kalman_design(float(op[O_MFIX]), visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig,
-                          dt)
-        tab[:] = 0.0
-        tab[0, :9] = d["ad"].ravel()
-        tab[0, 9:12] = d["bd"]
-        tab[0, 12:15] = d["gain"]
+    # a fixed mass: its exact design in row 0 (no interpolation); else the whole grid
+    masses = [float(op[O_MFIX])] if op[O_MFIX] > 0.0 else [float(m) for m in grid]
+    for i, m in enumerate(masses):
+        d = kalman_design(m, visc, f_sig, s.disturbance_walk_n_sqrt_s, x_sig, dt)
+        tab[i, :9] = d["ad"].ravel()
+        tab[i, 9:12] = d["bd"]
+        tab[i, 12:15] = d["gain"]
     op[O_KIND] = KINDS[s.kind]
     op[O_VS] = 1.0 if sens.velocity_sensor else 0.0
     # the E.2.1 differentiator is the thesis's own replacement of the sensor: not watched
