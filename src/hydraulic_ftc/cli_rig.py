@@ -82,6 +82,8 @@ def _spawn_bench(plant: Path | None, bench: Path | None, st, seed: int, noise: b
 
 
 def _stop_bench(proc: subprocess.Popen | None, st) -> None:
+    if proc is None:  # none spawned (or the settings did not even load)
+        return
     from hydraulic_ftc.rig.bench_process import stop_bench
 
     stop_bench(proc, (st.link.bench_host, st.link.bench_port))
