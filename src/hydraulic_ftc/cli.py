@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
 from hydraulic_ftc.errors import HftcError
 
 # help texts are plain text: units in brackets ("[s]", "[mm]") are not Rich markup
@@ -32,10 +33,11 @@ PRESET_RULE = ("a name is a shipped preset; a path needs a suffix or a folder se
 GainsOpt = Annotated[str | None, typer.Option(
     help=f"IARC gains preset or TOML (default robust; {PRESET_RULE})")]
 EstimatorOpt = Annotated[str | None, typer.Option(
-    help="estimator preset or TOML (default cutoff_4hz)")]
+    help=f"estimator preset or TOML (default {DEFAULT_ESTIMATOR})")]
 RangesOpt = Annotated[str | None, typer.Option(
     help="parameter-range preset or TOML (default table_9_1)")]
-IARC_DEFAULTS = {"gains": "robust", "estimator": "cutoff_4hz", "ranges": "table_9_1"}
+IARC_DEFAULTS = {"gains": DEFAULT_GAINS, "estimator": DEFAULT_ESTIMATOR,
+                 "ranges": DEFAULT_RANGES}
 PlantBenchOpt = Annotated[Path | None, typer.Option(
     help="bench TOML of the PLANT; the controller keeps its model from --bench (default: "
          "the plant is the controller's bench)")]

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import HftcError
 
 
@@ -37,7 +38,7 @@ def serve(
                                                         "CSV)")] = None,
     duration: Annotated[float | None, typer.Option(help="trajectory length [s]")] = None,
     gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "ga",
-    estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = "cutoff_4hz",
+    estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = DEFAULT_ESTIMATOR,
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     noise: Annotated[bool, typer.Option(help="virtual bench sensor noise")] = True,
     seed: Annotated[int | None, typer.Option(help="virtual bench noise seed (default: the "

@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import ConfigError, HftcError
 
 rig = typer.Typer(no_args_is_help=True, add_completion=False,
@@ -133,7 +134,7 @@ def run(
     plant_bench: PlantOpt = None,
     settings: SettingsOpt = None,
     gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "robust",
-    estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = "cutoff_4hz",
+    estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = DEFAULT_ESTIMATOR,
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     load_mode: Annotated[str | None, typer.Option(help="force_controller | ideal")] = None,
     force_controller: Annotated[str, typer.Option(help="thesis | aau_redesign | ...")] = "thesis",
@@ -308,7 +309,7 @@ def serve(
         sc = load_scenario(scenario)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed, noise, record)
-        rt = _build_runtime(bench, scenario, trajectory, duration, "robust", "cutoff_4hz",
+        rt = _build_runtime(bench, scenario, trajectory, duration, "robust", DEFAULT_ESTIMATOR,
                             "table_9_1", None, "thesis", st, record)
         srv = CommandServer(rt, host, port, token)
         if backend == "virtual":

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hydraulic_ftc.config.iarc import THETA_NAMES, THETA_UNITS
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
 
 # table 11.2 of the thesis: RMS and max position error [mm]
 THESIS_TABLE_11_2 = {
@@ -63,7 +64,7 @@ CONVERGE_HOLD_S = 2.0
 @dataclass
 class CampaignOptions:
     gains: str = "robust"  # issue 10: robust GA, both load modes (docs/tuning.md)
-    estimator: str | None = "cutoff_4hz"  # None: the table 8.3 preset
+    estimator: str | None = DEFAULT_ESTIMATOR  # None: the table 8.3 preset
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)
     force_controller: str = "thesis"  # control.force.PRESETS
@@ -112,8 +113,8 @@ COMPARE_CONTROLLERS = (
      "(est_on = 0): adaptive-robust without adaptation"),
     ("iarc_thesis", "IARC thesis", "IARC, table 9.2 gains + table 9.1 ranges, table 8.3 "
      "estimator"),
-    ("iarc_default", "IARC default", "IARC, the campaign default (gains ga, table 9.1, "
-     "estimator cutoff_4hz)"),
+    ("iarc_default", "IARC default", f"IARC, the campaign default (gains {DEFAULT_GAINS}, "
+     f"ranges {DEFAULT_RANGES}, estimator {DEFAULT_ESTIMATOR})"),
 )
 COMPARE_SCENARIOS = tuple(s for _, s, _ in TABLE_COLUMNS)
 PID_GAIN_MARGIN = 2.0  # 6 dB

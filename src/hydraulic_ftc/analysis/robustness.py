@@ -32,6 +32,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.config.scenario import MISMATCH_FIELDS, Mismatch
 from hydraulic_ftc.errors import ConfigError
 
@@ -139,7 +140,7 @@ class Study(BaseModel):
     duration_s: float | None = Field(default=None, gt=0)  # None: each scenario's own
     load_mode: Literal["force_controller", "ideal"] | None = None
     gains: str = "robust"  # the campaign default (issue 10 item 2)
-    estimator: str = "cutoff_4hz"
+    estimator: str = DEFAULT_ESTIMATOR
     ranges: str = "table_9_1"
     parameters: dict[str, Distribution] = Field(default_factory=dict)
     failure: FailureCriteria = FailureCriteria()

@@ -23,7 +23,14 @@ from hydraulic_ftc.config.iarc import (
 from hydraulic_ftc.config.loader import load_model
 from hydraulic_ftc.errors import ConfigError
 
-__all__ = ["estimator_preset", "estimator_preset_path", "iarc_settings", "list_presets",
+# The defaults of every driver (simulate, campaign, robustness, rig, panel). Tuning keeps the
+# estimator the shipped gains were tuned with (cutoff_4hz; tuning/problems.py).
+DEFAULT_GAINS = "robust"
+DEFAULT_ESTIMATOR = "robust"  # cutoff_4hz with a faster Coulomb estimate (issue 10)
+DEFAULT_RANGES = "table_9_1"
+
+__all__ = ["DEFAULT_ESTIMATOR", "DEFAULT_GAINS", "DEFAULT_RANGES", "estimator_preset",
+           "estimator_preset_path", "iarc_settings", "list_presets",
            "preset_path"]
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hydraulic_ftc.config.iarc import IarcSettings, InitialEstimates
-from hydraulic_ftc.config.presets import estimator_preset, iarc_settings
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, estimator_preset, iarc_settings
 from hydraulic_ftc.control import force
 from hydraulic_ftc.errors import ConfigError
 
@@ -33,7 +33,7 @@ class IarcOptions:
         return force.PRESET_C2D[self.force_preset]
 
 
-def iarc_options(gains="robust", ranges="table_9_1", estimator: str | None = "cutoff_4hz",
+def iarc_options(gains="robust", ranges="table_9_1", estimator: str | None = DEFAULT_ESTIMATOR,
                  force_controller: str = "thesis", input_filter_hz: float = 15.0,
                  pressure_filter_hz: float | None = None,
                  initial: InitialEstimates | None = None,

@@ -23,6 +23,7 @@ import threading
 import time
 from pathlib import Path
 
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import ConfigError, HftcError
 
 SUMMARY_COLUMNS = ("seq", "traj_t", "mode", "x", "x_ref", "x_meas", "u_t", "u_l", "p1_meas",
@@ -44,7 +45,7 @@ class ServeOptions:
     trajectory: str | None = None
     duration_s: float | None = None
     gains: str = "robust"  # the campaign default (issue 10 item 2)
-    estimator: str = "cutoff_4hz"
+    estimator: str = DEFAULT_ESTIMATOR
     ranges: str = "table_9_1"
     load_mode: str | None = None
     force_controller: str = "thesis"

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.control import iarc_controller as ic
 from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.control.dispatch import CTRL_IARC, control_step
@@ -83,7 +84,7 @@ class ControllerChoice:
     trajectory: str | None = None  # None: the scenario's
     duration_s: float | None = None  # None: the scenario's
     gains: str = "robust"  # the campaign default (issue 10 item 2)
-    estimator: str = "cutoff_4hz"
+    estimator: str = DEFAULT_ESTIMATOR
     ranges: str = "table_9_1"
     load_mode: str | None = None
     force_controller: str = "thesis"

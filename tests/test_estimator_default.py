@@ -1,0 +1,34 @@
+"""The default estimator preset (`robust`) follows the thesis's Coulomb faults.
+
+Issue 10: "each fault <= 1.5x nominal". The thesis's Coulomb faults are steps of the
+friction force of +-200-1000 N (ch. 11.3.2); table 8.3's rate limit theta_dot_M;3 = 640 N/s
+(the `cutoff_4hz` preset) needs 1.25 s for an 800 N step, and on the pulse trajectory that lag
+gave a 7.5 mm excursion after each step. The default raises the limit to 2560 N/s.
+"""
+
+import hydraulic_ftc as hf
+from hydraulic_ftc.control.settings import iarc_options
+
+
+def _run(scenario, estimator=None):
+    opts = iarc_options() if estimator is None else iarc_options(estimator=estimator)
+    return hf.simulate(controller="iarc", scenario=scenario, trajectory="pulse",
+                       iarc=opts).summary()
+
+
+def test_default_estimator_follows_the_coulomb_steps_on_the_pulse():
+    nominal = _run("nominal")["rms_position_error_mm"]
+    new = _run("coulomb_steps")
+    old = _run("coulomb_steps", "cutoff_4hz")
+    assert new["rms_position_error_mm"] <= 1.5 * nominal  # the issue's figure
+    assert new["max_position_error_mm"] < 0.5
+    # the previous preset: the excursions this change removes (the check can fail)
+    assert old["max_position_error_mm"] > 5.0
+    assert old["rms_position_error_mm"] > 3 * nominal
+
+
+def test_without_a_friction_change_little_changes():
+    # measured: nominal pulse 0.0594 -> 0.0589 mm (the limit binds only in the start transient)
+    a = _run("nominal")["rms_position_error_mm"]
+    b = _run("nominal", "cutoff_4hz")["rms_position_error_mm"]
+    assert abs(a - b) <= 0.05 * b
