@@ -61,16 +61,22 @@ def test_estimates_held_at_range_corners_stay_bounded(corner):
         assert res[c].min() > -1e5 and res[c].max() < 181e5
 
 
-def test_discrete_1khz_agrees_with_a_10khz_reference():
+@pytest.mark.parametrize("gains, input_filter_hz", [
+    ("tuned", 15.0),  # the gains with the filter they were tuned with (the thesis's, 11.2)
+    ("robust", None),  # the default configuration (input filter 20 Hz)
+])
+def test_discrete_1khz_agrees_with_a_10khz_reference(gains, input_filter_hz):
     """App. E.1.2 checked the discrete controller against the continuous one; here the
     1 kHz IARC (estimator, force controller, filters) against the same loop sampled at
-    10 kHz, which stands in for continuous time. No noise."""
+    10 kHz, which stands in for continuous time. No noise. (Measured: the `tuned` gains
+    with a 20 Hz input filter leave this bound, 0.36 mm: they were tuned at 15 Hz.)"""
     runs = {}
     for fs in (1000.0, 10000.0):
         b = bench_with(load_bench(), sensors={"sample_rate_hz": fs})
         dt = 1.0 / fs
         traj = tr.sine(duration=8.0, dt=dt)
-        opt = IarcOptions(settings=iarc_settings(gains="tuned"))
+        kw = {} if input_filter_hz is None else {"input_filter_hz": input_filter_hz}
+        opt = IarcOptions(settings=iarc_settings(gains=gains, **kw))
         runs[fs] = hf.simulate(b, trajectory=traj, controller="iarc",
                                scenario=_nominal("force_controller"), iarc=opt, noise=False)
     a, c = runs[1000.0], runs[10000.0]

@@ -18,7 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from hydraulic_ftc.config.iarc import THETA_NAMES, THETA_UNITS
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
+from hydraulic_ftc.config.presets import (
+    DEFAULT_ESTIMATOR,
+    DEFAULT_GAINS,
+    DEFAULT_INPUT_FILTER_HZ,
+    DEFAULT_RANGES,
+)
 
 # table 11.2 of the thesis: RMS and max position error [mm]
 THESIS_TABLE_11_2 = {
@@ -68,7 +73,7 @@ class CampaignOptions:
     ranges: str = "table_9_1"
     load_mode: str | None = None  # None: the scenario's own (force controller)
     force_controller: str = "thesis"  # control.force.PRESETS
-    input_filter_hz: float = 15.0
+    input_filter_hz: float = DEFAULT_INPUT_FILTER_HZ
     pressure_filter_hz: float | None = None
     noise: bool = True
     workers: int | None = None

@@ -32,7 +32,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
+from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_INPUT_FILTER_HZ
 from hydraulic_ftc.config.scenario import MISMATCH_FIELDS, Mismatch
 from hydraulic_ftc.errors import ConfigError
 
@@ -142,6 +142,8 @@ class Study(BaseModel):
     gains: str = "robust"  # the campaign default (issue 10 item 2)
     estimator: str = DEFAULT_ESTIMATOR
     ranges: str = "table_9_1"
+    input_filter_hz: float = Field(default=DEFAULT_INPUT_FILTER_HZ, gt=0, le=500,
+                                   description="the IARC's x / v input low-pass [Hz]")
     parameters: dict[str, Distribution] = Field(default_factory=dict)
     failure: FailureCriteria = FailureCriteria()
 
@@ -294,7 +296,8 @@ def run_one(study_doc: dict, task: dict) -> dict:
         if study.load_mode is not None:
             upd["load_mode"] = study.load_mode
         sc = sc.model_copy(update=upd)
-        opt = iarc_options(gains=study.gains, ranges=study.ranges, estimator=study.estimator)
+        opt = iarc_options(gains=study.gains, ranges=study.ranges, estimator=study.estimator,
+                           input_filter_hz=study.input_filter_hz)
         prep = prepare(None, study.trajectory, study.duration_s, "iarc", True,
                        task["noise_seed"], scenario=sc, iarc=opt)
         res = run_prepared(prep, allow_abort=True)

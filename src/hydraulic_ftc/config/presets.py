@@ -28,8 +28,14 @@ from hydraulic_ftc.errors import ConfigError
 DEFAULT_GAINS = "robust"
 DEFAULT_ESTIMATOR = "robust"  # cutoff_4hz with a faster Coulomb estimate (issue 10)
 DEFAULT_RANGES = "table_9_1"
+# The IARC's x / v input low-pass. The thesis used 15 Hz (ch. 11.2); 20 Hz measured better on
+# the campaign (nominal sine 0.157 -> 0.131 mm, every fault lower, both load modes) and on the
+# 1000-draw mismatch study it was not chosen on (p95 0.495 -> 0.481 mm, median 0.251 -> 0.236,
+# zero failures); docs/tuning.md "Input filter".
+DEFAULT_INPUT_FILTER_HZ = 20.0
 
-__all__ = ["DEFAULT_ESTIMATOR", "DEFAULT_GAINS", "DEFAULT_RANGES", "estimator_preset",
+__all__ = ["DEFAULT_ESTIMATOR", "DEFAULT_GAINS", "DEFAULT_RANGES", "DEFAULT_INPUT_FILTER_HZ",
+           "estimator_preset",
            "estimator_preset_path", "iarc_settings", "list_presets",
            "preset_path"]
 
@@ -57,7 +63,8 @@ def estimator_preset(name: str | Path | EstimatorSettings | None) -> EstimatorSe
 
 
 def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
-                  coulomb_velocity_mm_s: float = 5.0, input_filter_hz: float = 15.0,
+                  coulomb_velocity_mm_s: float = 5.0,
+                  input_filter_hz: float = DEFAULT_INPUT_FILTER_HZ,
                   pressure_filter_hz: float | None = None, filter_reference: bool = True,
                   pressure_drop_min_bar: float = 5.0) -> IarcSettings:
     """IARC settings from presets (names in data/presets or paths to TOML files)."""

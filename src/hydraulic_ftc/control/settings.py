@@ -5,7 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hydraulic_ftc.config.iarc import IarcSettings, InitialEstimates
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, estimator_preset, iarc_settings
+from hydraulic_ftc.config.presets import (
+    DEFAULT_ESTIMATOR,
+    DEFAULT_INPUT_FILTER_HZ,
+    estimator_preset,
+    iarc_settings,
+)
 from hydraulic_ftc.control import force
 from hydraulic_ftc.errors import ConfigError
 
@@ -34,7 +39,8 @@ class IarcOptions:
 
 
 def iarc_options(gains="robust", ranges="table_9_1", estimator: str | None = DEFAULT_ESTIMATOR,
-                 force_controller: str = "thesis", input_filter_hz: float = 15.0,
+                 force_controller: str = "thesis",
+                 input_filter_hz: float = DEFAULT_INPUT_FILTER_HZ,
                  pressure_filter_hz: float | None = None,
                  initial: InitialEstimates | None = None,
                  observer: str | None = None) -> IarcOptions:
