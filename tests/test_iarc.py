@@ -63,7 +63,7 @@ def test_estimates_held_at_range_corners_stay_bounded(corner):
 
 @pytest.mark.parametrize("gains, input_filter_hz", [
     ("tuned", 15.0),  # the gains with the filter they were tuned with (the thesis's, 11.2)
-    ("robust", None),  # the default configuration (input filter 20 Hz)
+    ("robust", None),  # the default configuration
 ])
 def test_discrete_1khz_agrees_with_a_10khz_reference(gains, input_filter_hz):
     """App. E.1.2 checked the discrete controller against the continuous one; here the

@@ -28,11 +28,12 @@ from hydraulic_ftc.errors import ConfigError
 DEFAULT_GAINS = "robust"
 DEFAULT_ESTIMATOR = "robust"  # cutoff_4hz with a faster Coulomb estimate (issue 10)
 DEFAULT_RANGES = "table_9_1"
-# The IARC's x / v input low-pass. The thesis used 15 Hz (ch. 11.2); 20 Hz measured better on
-# the campaign (nominal sine 0.157 -> 0.131 mm, every fault lower, both load modes) and on the
-# 1000-draw mismatch study it was not chosen on (p95 0.495 -> 0.481 mm, median 0.251 -> 0.236,
-# zero failures); docs/tuning.md "Input filter".
-DEFAULT_INPUT_FILTER_HZ = 20.0
+# The IARC's x / v input low-pass, the thesis's 15 Hz (ch. 11.2). 20 Hz measured better with a
+# velocity sensor (campaign nominal sine 0.157 -> 0.131 mm, every fault lower; 1000-draw
+# mismatch study p95 0.495 -> 0.481 mm, zero failures) but worse without one (the observer
+# was tuned at 15 Hz: no_mass_emulation pulse 0.655 -> 1.107 mm), so it is not the default
+# yet; docs/tuning.md "Input filter".
+DEFAULT_INPUT_FILTER_HZ = 15.0
 
 __all__ = ["DEFAULT_ESTIMATOR", "DEFAULT_GAINS", "DEFAULT_RANGES", "DEFAULT_INPUT_FILTER_HZ",
            "estimator_preset",
