@@ -31,9 +31,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_simulator import machine, merge_results  # noqa: E402
 
-CHROMIUM = os.environ.get("HFTC_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+from hydraulic_ftc.panel.headless import ARGS, CHROMIUM  # noqa: E402
+
 SETTINGS = """
 [limits]
 command_limit_samples = 1000

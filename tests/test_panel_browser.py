@@ -30,10 +30,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CHROMIUM = os.environ.get("HFTC_CHROMIUM", "/usr/bin/chromium")
+from hydraulic_ftc.panel.headless import ARGS, CHROMIUM
+
 ARTIFACTS = Path(__file__).parent / "artifacts"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 import playwright.sync_api as playwright_api  # noqa: E402 - a pinned dev dependency
 

@@ -488,60 +488,57 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
     _wrote(files.values())
 
 
-def _compare(opt, out, folder) -> None:
+def _run_with_progress(label: str, total, run, key: str, write, folder) -> None:
+    """Run ``run(progress=tick)`` (``total()`` cases) under one progress bar naming the row's
+    scenario / trajectory / ``key``, then ``write(result, wall_s)``; errors exit 2; the
+    folder is released."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
-    from hydraulic_ftc.analysis.campaign import compare_cases, run_compare, write_compare
 
     try:
         t0 = time.perf_counter()
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       console=err_console, transient=True) as progress:
-            task = progress.add_task("comparison (first run compiles)",
-                                     total=len(compare_cases(opt)))
+            task = progress.add_task(f"{label} (first run compiles)", total=total())
 
             def tick(done, total, r):
                 progress.update(task, completed=done, description=escape(
-                    f"{r['scenario']} / {r['trajectory']} / {r['controller']}"))
+                    f"{r['scenario']} / {r['trajectory']} / {r[key]}"))
 
-            rows, rec = run_compare(opt, progress=tick)
+            result = run(progress=tick)
         wall = time.perf_counter() - t0
-        files = write_compare(rows, opt, rec, out, wall, folder=folder)
+        n, files = write(result, wall)
     except HftcError as e:
         _fail(str(e))
         return
     finally:
         folder.release()
-    console.print(f"{len(rows)} runs in {wall:.0f} s")
+    console.print(f"{n} runs in {wall:.0f} s")
     _wrote(files.values())
+
+
+def _compare(opt, out, folder) -> None:
+    from hydraulic_ftc.analysis.campaign import compare_cases, run_compare, write_compare
+
+    def write(result, wall):
+        rows, rec = result
+        return len(rows), write_compare(rows, opt, rec, out, wall, folder=folder)
+
+    _run_with_progress("comparison", lambda: len(compare_cases(opt)),
+                       lambda progress: run_compare(opt, progress=progress), "controller",
+                       write, folder)
 
 
 def _sensor_sets(opt, sets, modes, out, folder) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
     from hydraulic_ftc.analysis import sensor_sets as ssm
 
-    try:
-        t0 = time.perf_counter()
-        total = len(ssm.sensor_set_cases(opt, sets, modes))
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      console=err_console, transient=True) as progress:
-            task = progress.add_task("sensor sets (first run compiles)", total=total)
+    def write(rows, wall):
+        return len(rows), ssm.write_sensor_sets(rows, opt, sets, modes, out, wall,
+                                                folder=folder)
 
-            def tick(done, total, r):
-                progress.update(task, completed=done, description=escape(
-                    f"{r['scenario']} / {r['trajectory']} / {r['sensor_set']}"))
-
-            rows = ssm.run_sensor_sets(opt, sets, modes, progress=tick)
-        wall = time.perf_counter() - t0
-        files = ssm.write_sensor_sets(rows, opt, sets, modes, out, wall, folder=folder)
-    except HftcError as e:
-        _fail(str(e))
-        return
-    finally:
-        folder.release()
-    console.print(f"{len(rows)} runs in {wall:.0f} s")
-    _wrote(files.values())
+    _run_with_progress("sensor sets", lambda: len(ssm.sensor_set_cases(opt, sets, modes)),
+                       lambda progress: ssm.run_sensor_sets(opt, sets, modes,
+                                                            progress=progress),
+                       "sensor_set", write, folder)
 
 
 @app.command("show-bench")

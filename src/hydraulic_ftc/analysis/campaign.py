@@ -340,16 +340,22 @@ def compare_markdown(rows: list[dict], opt: CampaignOptions, pid_rec: dict,
                                      f"{r['max_position_error_mm']:.2f}")
                 L.append(f"| {sc} | " + " | ".join(cells) + " |")
             L.append("")
-    fails = [r for r in rows if "error" in r]
-    if fails:
-        L.append("## Failed runs")
-        L.append("")
-        for r in fails:
-            L.append(f"- {r['scenario']} / {r['trajectory']} / {r['controller']}"
-                     f"{' raw' if r['raw_reference'] else ''} ({r['load_mode']}): "
-                     f"{r['error']}")
-        L.append("")
+    L += failed_runs_md(rows, lambda r: f"{r['controller']}"
+                        f"{' raw' if r['raw_reference'] else ''}")
     return "\n".join(L) + "\n"
+
+
+def failed_runs_md(rows: list[dict], what) -> list[str]:
+    """Markdown lines listing the rows that failed (``"error"`` in the row); ``what(row)``
+    names the variant (controller, sensor set)."""
+    fails = [r for r in rows if "error" in r]
+    if not fails:
+        return []
+    L = ["## Failed runs", ""]
+    for r in fails:
+        L.append(f"- {r['scenario']} / {r['trajectory']} / {what(r)} ({r['load_mode']}): "
+                 f"{r['error']}")
+    return L + [""]
 
 
 def write_compare(rows, opt, pid_rec, out, wall_s, folder=None) -> dict[str, Path]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydraulic_ftc.analysis.campaign import CampaignOptions, _map_cases
+from hydraulic_ftc.analysis.campaign import CampaignOptions, _map_cases, failed_runs_md
 
 SENSOR_SETS = {
     "velocity_sensor": ("with velocity sensor", {}, "kalman"),
@@ -183,14 +183,7 @@ def sensor_sets_markdown(rows: list[dict], opt: CampaignOptions, sets, modes,
                  f"{r['rms_velocity_estimate_error_mm_s']:.2f} | {r['rms_seen_error_mm']:.3f} "
                  f"| {r['rms_position_error_mm']:.3f} |")
     L.append("")
-    fails = [r for r in rows if "error" in r]
-    if fails:
-        L.append("## Failed runs")
-        L.append("")
-        for r in fails:
-            L.append(f"- {r['scenario']} / {r['trajectory']} / {r['sensor_set']} "
-                     f"({r['load_mode']}): {r['error']}")
-        L.append("")
+    L += failed_runs_md(rows, lambda r: r["sensor_set"])
     return "\n".join(L) + "\n"
 
 
