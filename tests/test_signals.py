@@ -139,3 +139,21 @@ def test_sigint_stops_a_long_serial_simulation(tmp_path):
     assert rc == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert not out.exists() and _leftovers(tmp_path) == []
+
+
+def test_terminate_pool_unregisters_the_pools_exit_wakeup():
+    """CI saw an exit traceback after SIGTERM ("OSError: Bad file descriptor" in
+    concurrent.futures' exit hook writing to a stopped pool's wake-up pipe). The hook wakes
+    every pool left in ``_threads_wakeups``; a pool stopped by terminate_pool must not be there
+    (its shutdown() sets the manager-thread attribute to None, so it is taken before)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import process as cfp
+
+    from hydraulic_ftc.interrupts import terminate_pool
+
+    ex = ProcessPoolExecutor(max_workers=1)
+    ex.submit(time.sleep, 30)
+    manager = ex._executor_manager_thread
+    assert manager in cfp._threads_wakeups
+    terminate_pool(ex)
+    assert manager not in cfp._threads_wakeups

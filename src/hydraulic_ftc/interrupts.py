@@ -80,6 +80,9 @@ def worker_signals() -> None:
 def terminate_pool(ex) -> None:
     """Stop a ``ProcessPoolExecutor`` now: cancel queued work, terminate its processes."""
     procs = list((getattr(ex, "_processes", None) or {}).values())
+    # taken before shutdown(), which sets both attributes to None (CPython 3.11)
+    manager = getattr(ex, "_executor_manager_thread", None)
+    wakeup = getattr(ex, "_executor_manager_thread_wakeup", None)
     for p in procs:
         try:
             p.terminate()
@@ -99,14 +102,15 @@ def terminate_pool(ex) -> None:
             pass
     # let the pool's manager thread finish and forget it, so that the interpreter's exit
     # hook does not write to its closed wake-up pipe (an OSError traceback at exit)
-    t = getattr(ex, "_executor_manager_thread", None)
-    if t is not None:
-        t.join(timeout=10)
-        try:
-            from concurrent.futures import process as _cfp
+    if manager is not None:
+        manager.join(timeout=10)
+    try:
+        from concurrent.futures import process as _cfp
 
-            # forget it even if it is still winding down (a loaded machine): the exit hook
-            # would otherwise wake it through a pipe the shutdown may already have closed
-            _cfp._threads_wakeups.pop(t, None)
-        except Exception:  # noqa: BLE001
-            pass
+        # forget it even if it is still winding down (a loaded machine): the exit hook
+        # would otherwise wake it through a pipe the shutdown may already have closed
+        for t, w in list(_cfp._threads_wakeups.items()):
+            if t is manager or w is wakeup:
+                _cfp._threads_wakeups.pop(t, None)
+    except Exception:  # noqa: BLE001
+        pass
