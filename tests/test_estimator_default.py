@@ -6,12 +6,17 @@ friction force of +-200-1000 N (ch. 11.3.2); table 8.3's rate limit theta_dot_M;
 gave a 7.5 mm excursion after each step. The default raises the limit to 2560 N/s.
 """
 
+import dataclasses
+
 import hydraulic_ftc as hf
 from hydraulic_ftc.control.settings import iarc_options
 
 
-def _run(scenario, estimator=None):
+def _run(scenario, estimator=None, law=None):
     opts = iarc_options() if estimator is None else iarc_options(estimator=estimator)
+    if law is not None:  # the law form (docs/iarc.md "Acceleration estimate")
+        opts = dataclasses.replace(opts, settings=opts.settings.model_copy(
+            update={"acceleration_estimate": law}))
     return hf.simulate(controller="iarc", scenario=scenario, trajectory="pulse",
                        iarc=opts).summary()
 
@@ -22,9 +27,16 @@ def test_default_estimator_follows_the_coulomb_steps_on_the_pulse():
     old = _run("coulomb_steps", "cutoff_4hz")
     assert new["rms_position_error_mm"] <= 1.5 * nominal  # the issue's figure
     assert new["max_position_error_mm"] < 0.5
-    # the previous preset: the excursions this change removes (the check can fail)
-    assert old["max_position_error_mm"] > 5.0
-    assert old["rms_position_error_mm"] > 3 * nominal
+    # the previous preset misses the figure (measured 0.074 against 0.031 mm nominal) ...
+    assert old["rms_position_error_mm"] > 1.5 * nominal
+    # ... and with the thesis's law form, under which the preset was chosen, gives the
+    # 7.5 mm excursions this change removed (the check can fail)
+    nominal_m = _run("nominal", law="model")["rms_position_error_mm"]
+    new_m = _run("coulomb_steps", law="model")
+    old_m = _run("coulomb_steps", "cutoff_4hz", law="model")
+    assert new_m["rms_position_error_mm"] <= 1.5 * nominal_m
+    assert old_m["max_position_error_mm"] > 5.0
+    assert old_m["rms_position_error_mm"] > 3 * nominal_m
 
 
 def test_without_a_friction_change_little_changes():

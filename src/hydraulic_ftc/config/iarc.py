@@ -8,6 +8,7 @@ applied in the files (``k1 = 76.5 * 0.05`` is stored as 3.825).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -40,6 +41,9 @@ class Gains(_Strict):
     pressure_filter_hz: float | None = Field(
         default=None, ge=0, description="tuned pressure input filter [Hz] (None: as x, v)"
     )
+    acceleration_estimate: Literal["model", "none"] | None = Field(
+        default=None, description="the law form these gains are for (IarcSettings."
+                                  "acceleration_estimate); None: the thesis's 'model'")
     source: str = ""
 
 
@@ -120,6 +124,11 @@ class IarcSettings(_Strict):
         description="pass the reference through the x/v filter too (removes its delay)"
     )
     pressure_drop_min_bar: float = Field(gt=0, description="floor of sqrt(dp) in (7.58)")
+    acceleration_estimate: Literal["model", "none"] = Field(
+        default="model",
+        description="x2_dot in the calculable derivative (7.35): 'model' = (7.44) on the law's "
+                    "filtered inputs (the thesis); 'none' = left out, covered by h3 "
+                    "(docs/iarc.md 'Acceleration estimate')")
 
 
 class InitialEstimates(_Strict):

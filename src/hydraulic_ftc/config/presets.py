@@ -67,8 +67,12 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
                   coulomb_velocity_mm_s: float = 5.0,
                   input_filter_hz: float = DEFAULT_INPUT_FILTER_HZ,
                   pressure_filter_hz: float | None = None, filter_reference: bool = True,
-                  pressure_drop_min_bar: float = 5.0) -> IarcSettings:
-    """IARC settings from presets (names in data/presets or paths to TOML files)."""
+                  pressure_drop_min_bar: float = 5.0,
+                  acceleration_estimate: str | None = None) -> IarcSettings:
+    """IARC settings from presets (names in data/presets or paths to TOML files).
+
+    ``acceleration_estimate`` None: the gain set's own (``Gains.acceleration_estimate``, the
+    law form it was tuned for), else the thesis's ``"model"``."""
     g = gains if not isinstance(gains, str) else load_gains(gains)
     b = ranges if not isinstance(ranges, str) else load_bounds(ranges)
     d = design if isinstance(design, DesignBounds) else load_model(
@@ -79,7 +83,9 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
                         pressure_filter_hz=_pick(pressure_filter_hz, g.pressure_filter_hz,
                                                  input_filter_hz),
                         filter_reference=filter_reference,
-                        pressure_drop_min_bar=pressure_drop_min_bar)
+                        pressure_drop_min_bar=pressure_drop_min_bar,
+                        acceleration_estimate=_pick(acceleration_estimate,
+                                                    g.acceleration_estimate, "model"))
 
 
 def _pick(*values):

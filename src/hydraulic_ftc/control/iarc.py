@@ -46,9 +46,11 @@ LAW_PARAMS = Layout("iarc_law_params", [
     Field("kq", 1, "m3/(s sqrt(Pa))", "test valve flow gain"),
     Field("dp_min", 1, "Pa", "pressure-drop floor of the valve inversion"),
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
+    Field("acc_model", 1, "flag", "1: x2_dot of (7.35) from the model (7.44); 0: taken as 0"),
 ])
 (IP_K1, IP_K2, IP_K3, IP_KSCALE, IP_EPS2, IP_EPS3, IP_H2, IP_H3, IP_KC, IP_A1, IP_A2, IP_V01,
- IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR) = (LAW_PARAMS.offset(n) for n in LAW_PARAMS.names())
+ IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL) = (LAW_PARAMS.offset(n)
+                                                     for n in LAW_PARAMS.names())
 N_IP = LAW_PARAMS.size
 
 # --- outputs of one law evaluation (scratch, shown as diagnostics) ------------------------
@@ -114,6 +116,7 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_KQ] = p[ix.KQ_T]
     cp[IP_DP_MIN] = settings.pressure_drop_min_bar * 1e5
     cp[IP_DP_TR] = p[ix.DP_TR]
+    cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
     return cp
 
 
@@ -146,7 +149,11 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out):
     ks = h2 * h2 / eps2 * (1.0 - tz2 * tz2)  # d(h2 tanh(h2 z2/eps2))/dz2
     z3 = f_l - alpha2
     # (7.35)-(7.44): calculable derivative of alpha2
-    x2dot_hat = (f_l - th[1] * x2 - th[2] * s + th[3]) / th[0]  # (7.44)
+    # x2' by the model (7.44), or (acceleration_estimate = "none") left out: then the whole
+    # d alpha2/d x2 x2' is the uncalculable part that h3 covers (docs/iarc.md)
+    x2dot_hat = 0.0
+    if lp[IP_ACC_MODEL] > 0.5:
+        x2dot_hat = (f_l - th[1] * x2 - th[2] * s + th[3]) / th[0]  # (7.44)
     da_dx1 = -(k2 + ks) * k1  # (7.39)
     da_dx2 = -th[0] * k1 + th[1] + th[2] * ds - (k2 + ks)  # (7.40), exact
     da_dt = th[0] * (jd + k1 * ad) + (k2 + ks) * (ad + k1 * vd)  # (7.43)
