@@ -103,7 +103,8 @@ def test_gain_evaluation_is_the_simulator_run():
 
     traj = pr.truncated_trajectory("optimisation", SHORT, 25.0, 1e-3)
     res = hf.simulate(controller="iarc", scenario="nominal", trajectory=traj, noise=False,
-                      iarc=iarc_options(CampaignOptions(gains="tuned")))
+                      iarc=iarc_options(CampaignOptions(gains="tuned",
+                                                        estimator=p.estimator)))
     assert r["cost"] == pr.rms_acceleration_error(res["t"], res["v"], res["a_ref"])
     assert p.evaluate(p.x_from(g))["cost"] == r["cost"]
 

@@ -121,6 +121,14 @@ class EstimatorSettings(_Strict):
         ge=0,
         description="no update while |s·x2f| < this [m/s²] (ch. 11.3.1); 0 = off",
     )
+    flow_velocity_gate_mm_s: float | None = Field(
+        default=None,
+        ge=0,
+        description="estimators 2 and 3 only: no update while |x2f| < this [mm/s]; None = "
+        "the gates of estimator 1 (velocity and acceleration, as the thesis gates all three, "
+        "ch. 11.3.1). The leakage regressors A1/V1, A2/V2 (7.78)-(7.79) never vanish and the "
+        "leak flows while the rod stands still, so 0 (never gated) is a valid choice",
+    )
     estimator1: ForceEstimator
     estimator2: PressureEstimator
     estimator3: PressureEstimator
@@ -129,6 +137,12 @@ class EstimatorSettings(_Strict):
     def velocity_gate_m_s(self) -> float:
         """The velocity gate in SI [m/s]."""
         return self.velocity_gate_mm_s * 1e-3
+
+    @property
+    def flow_velocity_gate_m_s(self) -> float:
+        """The gate of estimators 2 and 3 in SI [m/s]; -1.0 = those of estimator 1."""
+        g = self.flow_velocity_gate_mm_s
+        return -1.0 if g is None else g * 1e-3
 
     def arrays(self) -> tuple[RlsArrays, RlsArrays, RlsArrays]:
         """SI arrays of estimators 1, 2, 3 (index i - 1 for estimator i)."""

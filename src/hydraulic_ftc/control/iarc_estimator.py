@@ -83,6 +83,8 @@ PARAMS = Layout("estimator_params", [
     Field("bd", ORDER, "-", "state-variable filter, discrete B"),
     Field("v_gate", 1, "m/s", "excitation gate on |filtered velocity|"),
     Field("a_gate", 1, "m/s2", "excitation gate on |filtered acceleration|"),
+    Field("v_gate_flow", 1, "m/s", "estimators 2 and 3: gate on |filtered velocity|; < 0: "
+          "the gates of estimator 1"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
@@ -108,6 +110,7 @@ E_AD = PARAMS.offset("ad")
 E_BD = PARAMS.offset("bd")
 E_VGATE = PARAMS.offset("v_gate")
 E_AGATE = PARAMS.offset("a_gate")
+E_VGATE_FLOW = PARAMS.offset("v_gate_flow")
 EP1, EP2, EP3 = (PARAMS.offset(f"rls{i}") for i in (1, 2, 3))
 S_Z = STATE.offset("svf")
 ES1, ES2, ES3 = (STATE.offset(f"rls{i}") for i in (1, 2, 3))
@@ -138,6 +141,7 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float) ->
     PARAMS.view(ep, "bd")[:] = bd
     ep[E_VGATE] = settings.velocity_gate_m_s
     ep[E_AGATE] = settings.acceleration_gate_m_s2
+    ep[E_VGATE_FLOW] = settings.flow_velocity_gate_m_s
     for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
         blk = f"rls{i + 1}."
         ep[PARAMS.slice(blk + "nu").start] = arr.nu
@@ -216,6 +220,9 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     svf_bank_step(ad, bd, z, raw)
     x2f, ax2f = z[C_X2, 0], z[C_X2, 1]
     update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE]
+    # estimators 2 and 3 (continuity equations): their leakage regressor A/V never vanishes,
+    # and the leak flows while the rod stands still, so they may have their own gate
+    update_p = update if ep[E_VGATE_FLOW] < 0.0 else abs(x2f) >= ep[E_VGATE_FLOW]
     phi1 = ew[W_PHI1:W_PHI1 + 4]
     phi1[0] = ax2f  # s x2f  (7.77)
     phi1[1] = x2f
@@ -227,12 +234,12 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
     eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 6], EP2, ES2, 2, phi2,
-                          z[C_Y2, 0], dt, update)
+                          z[C_Y2, 0], dt, update_p)
     phi3 = ew[W_PHI3:W_PHI3 + 2]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
     eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 6], EP3, ES3, 2, phi3,
-                          z[C_Y3, 0], dt, update)
+                          z[C_Y3, 0], dt, update_p)
     for i in range(4):
         th[i] = es[ES1 + i]
         dth[i] = es[ES1 + R_TDOT1 + i]

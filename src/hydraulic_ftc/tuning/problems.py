@@ -534,7 +534,8 @@ class EstimatorProblem:
         b = self.base()
         return t83.model_copy(update={"cutoff_hz": b.cutoff_hz,
                                       "velocity_gate_mm_s": b.velocity_gate_mm_s,
-                                      "acceleration_gate_m_s2": b.acceleration_gate_m_s2})
+                                      "acceleration_gate_m_s2": b.acceleration_gate_m_s2,
+                                      "flow_velocity_gate_mm_s": b.flow_velocity_gate_mm_s})
 
     def settings_from(self, x):
         from hydraulic_ftc.config.estimator import EstimatorSettings

@@ -40,7 +40,8 @@ def estimator_toml(settings, header: str = "") -> str:
     """TOML text of an estimator preset (loadable by ``config.estimator.load_estimator``)."""
     import tomli_w
 
-    return _comment(header) + tomli_w.dumps(settings.model_dump())
+    # None (flow_velocity_gate_mm_s: "as estimator 1") has no TOML form: left out = default
+    return _comment(header) + tomli_w.dumps(settings.model_dump(exclude_none=True))
 
 
 def _comment(text: str) -> str:
