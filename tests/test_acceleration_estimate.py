@@ -52,14 +52,14 @@ def test_the_two_forms_differ_by_exactly_d_alpha2_d_x2_times_the_model_accelerat
 
 def test_gain_sets_carry_their_law_form():
     assert iarc_settings(gains="robust").acceleration_estimate == "none"
-    for g in ("tuned", "ga", "table_9_2", "table_12_1"):  # tuned / given with (7.44)
+    for g in ("robust_model", "tuned", "ga", "table_9_2", "table_12_1"):  # tuned with (7.44)
         assert iarc_settings(gains=g).acceleration_estimate == "model"
     assert iarc_settings(gains="robust", acceleration_estimate="model"
                          ).acceleration_estimate == "model"
 
 
-def _pulse(scenario, form=None):
-    o = iarc_options()
+def _pulse(scenario, form=None, gains="robust"):
+    o = iarc_options(gains=gains)
     if form is not None:
         o = dataclasses.replace(o, settings=o.settings.model_copy(
             update={"acceleration_estimate": form}))
@@ -79,9 +79,9 @@ def test_the_real_25_kg_is_controlled_once_the_mass_estimate_has_converged():
     e0 = nominal["x_ref"] - nominal["x"]
     rms, rms0 = np.sqrt(np.mean(e ** 2)), np.sqrt(np.mean(e0 ** 2))
     assert rms <= 1.5 * rms0
-    # the thesis's form (7.44) on the same run: once theta1_hat is small, the model
-    # acceleration (F - theta2 x2) / theta1_hat drives a limit cycle (measured 45 Hz, the
-    # valve saturated) -- the check can fail
-    res_m = _pulse("no_mass_emulation", "model")
+    # the thesis's form (7.44) with the gains tuned in it (robust_model): once theta1_hat
+    # is small, the model acceleration (F - theta2 x2) / theta1_hat drives a limit cycle
+    # (measured 45 Hz, the valve saturated) -- the check can fail
+    res_m = _pulse("no_mass_emulation", "model", "robust_model")
     e_m = (res_m["x_ref"] - res_m["x"])[late]
     assert np.sqrt(np.mean(e_m ** 2)) > 5 * rms0

@@ -12,8 +12,9 @@ import hydraulic_ftc as hf
 from hydraulic_ftc.control.settings import iarc_options
 
 
-def _run(scenario, estimator=None, law=None):
-    opts = iarc_options() if estimator is None else iarc_options(estimator=estimator)
+def _run(scenario, estimator=None, law=None, gains="robust"):
+    opts = (iarc_options(gains=gains) if estimator is None
+            else iarc_options(gains=gains, estimator=estimator))
     if law is not None:  # the law form (docs/iarc.md "Acceleration estimate")
         opts = dataclasses.replace(opts, settings=opts.settings.model_copy(
             update={"acceleration_estimate": law}))
@@ -27,13 +28,13 @@ def test_default_estimator_follows_the_coulomb_steps_on_the_pulse():
     old = _run("coulomb_steps", "cutoff_4hz")
     assert new["rms_position_error_mm"] <= 1.5 * nominal  # the figure
     assert new["max_position_error_mm"] < 0.5
-    # the previous preset misses the figure (measured 0.074 against 0.031 mm nominal) ...
+    # the previous preset misses the figure ...
     assert old["rms_position_error_mm"] > 1.5 * nominal
-    # ... and with the thesis's law form, under which the preset was chosen, gives the
-    # 7.5 mm excursions this change removed (the check can fail)
-    nominal_m = _run("nominal", law="model")["rms_position_error_mm"]
-    new_m = _run("coulomb_steps", law="model")
-    old_m = _run("coulomb_steps", "cutoff_4hz", law="model")
+    # ... and with the gains and law form under which the preset was chosen (robust_model,
+    # the thesis's (7.44)) gives the 7.5 mm excursions this change removed (can fail)
+    nominal_m = _run("nominal", law="model", gains="robust_model")["rms_position_error_mm"]
+    new_m = _run("coulomb_steps", law="model", gains="robust_model")
+    old_m = _run("coulomb_steps", "cutoff_4hz", law="model", gains="robust_model")
     assert new_m["rms_position_error_mm"] <= 1.5 * nominal_m
     assert old_m["max_position_error_mm"] > 5.0
     assert old_m["rms_position_error_mm"] > 3 * nominal_m
