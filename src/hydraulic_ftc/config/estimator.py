@@ -129,6 +129,12 @@ class EstimatorSettings(_Strict):
         "ch. 11.3.1). The leakage regressors A1/V1, A2/V2 (7.78)-(7.79) never vanish and the "
         "leak flows while the rod stands still, so 0 (never gated) is a valid choice",
     )
+    match_pressure_lag: bool = Field(
+        default=False,
+        description="estimator 1: pass the velocity channels through the pressure "
+        "transducers' first-order lag (the controller bench's sensors.pressure_rise_time_ms) "
+        "so that y1 = p1 A1 - p2 A2 and phi1 carry the same lag; False = the thesis",
+    )
     estimator1: ForceEstimator
     estimator2: PressureEstimator
     estimator3: PressureEstimator

@@ -241,7 +241,10 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: 
     cp[ic.P_EST_ON] = 1.0 if opt.estimate else 0.0
     lo, hi = s.bounds.si()
     theta0 = opt.initial.si() if opt.initial is not None else None
-    cp[ic.P_EST:ic.P_EST + est.N_EP] = est.params(opt.estimator, lo, hi, dt)
+    from hydraulic_ftc.config.derived import pressure_time_constant
+
+    tau_p = pressure_time_constant(bench.sensors.pressure_rise_time_ms * 1e-3)
+    cp[ic.P_EST:ic.P_EST + est.N_EP] = est.params(opt.estimator, lo, hi, dt, tau_p)
     cs = ic.STATE.zeros()
     if theta0 is None:
         raise ConfigError("IARC needs initial estimates (scenario initial_estimates)")

@@ -85,6 +85,8 @@ PARAMS = Layout("estimator_params", [
     Field("a_gate", 1, "m/s2", "excitation gate on |filtered acceleration|"),
     Field("v_gate_flow", 1, "m/s", "estimators 2 and 3: gate on |filtered velocity|; < 0: "
           "the gates of estimator 1"),
+    Field("lag_a", 1, "-", "1 - exp(-dt/tau_p): the pressure transducers' lag on estimator "
+          "1's velocity channels (1 = none)"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
@@ -92,6 +94,7 @@ STATE = Layout("estimator_state", [
     Field("svf", N_CH * ORDER, "SI", "filter-bank states, channel major (7.73)-(7.76)"),
     *[Field(f"rls{i + 1}", _rls_state(n).size, "-", f"estimator {i + 1}", sub=_rls_state(n))
       for i, n in enumerate(SIZES)],
+    Field("lag", 2, "SI", "velocity and S(x2) through the pressure lag [m/s, -]"),
 ])
 SCRATCH = Layout("estimator_scratch", [
     Field("raw", N_CH, "SI", "raw channel values (7.70)-(7.72)"),
@@ -111,6 +114,8 @@ E_BD = PARAMS.offset("bd")
 E_VGATE = PARAMS.offset("v_gate")
 E_AGATE = PARAMS.offset("a_gate")
 E_VGATE_FLOW = PARAMS.offset("v_gate_flow")
+E_LAG = PARAMS.offset("lag_a")
+S_LAG = STATE.offset("lag")
 EP1, EP2, EP3 = (PARAMS.offset(f"rls{i}") for i in (1, 2, 3))
 S_Z = STATE.offset("svf")
 ES1, ES2, ES3 = (STATE.offset(f"rls{i}") for i in (1, 2, 3))
@@ -129,8 +134,12 @@ R_INFO2 = 2 + 4 + 2
 assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(2).offset("info") == R_INFO2
 
 
-def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float) -> np.ndarray:
-    """Pack :class:`~hydraulic_ftc.config.estimator.EstimatorSettings` (None: table 8.3)."""
+def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
+           pressure_tau_s: float = 0.0) -> np.ndarray:
+    """Pack :class:`~hydraulic_ftc.config.estimator.EstimatorSettings` (None: table 8.3).
+
+    ``pressure_tau_s``: the pressure transducers' first-order lag of the controller's bench
+    (used when ``settings.match_pressure_lag``)."""
     from hydraulic_ftc.config.estimator import load_estimator
 
     if settings is None:
@@ -142,6 +151,9 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float) ->
     ep[E_VGATE] = settings.velocity_gate_m_s
     ep[E_AGATE] = settings.acceleration_gate_m_s2
     ep[E_VGATE_FLOW] = settings.flow_velocity_gate_m_s
+    ep[E_LAG] = 1.0
+    if settings.match_pressure_lag and pressure_tau_s > 0.0:
+        ep[E_LAG] = -math.expm1(-dt / pressure_tau_s)
     for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
         blk = f"rls{i + 1}."
         ep[PARAMS.slice(blk + "nu").start] = arr.nu
@@ -192,6 +204,8 @@ def init_state(ep, es, ew, y, lp):
         z[i, 0] = raw[i]
         for j in range(1, ORDER):
             z[i, j] = 0.0
+    es[S_LAG] = raw[C_X2]
+    es[S_LAG + 1] = raw[C_S]
 
 
 @njit(cache=True, error_model="numpy")
@@ -214,6 +228,14 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     """
     raw = ew[W_RAW:W_RAW + N_CH]  # scratch views: no allocation in the 1 kHz step
     _signals(y, u_prev, lp, raw)
+    # y1 = p1 A1 - p2 A2 comes through the pressure transducers' lag; the same lag on the
+    # velocity channels keeps y1 and phi1 aligned (a lag on y1 alone biases theta1 by
+    # -tau_p theta2: M a + B v lagged = M a + B v - tau_p (M j + B a) + ...)
+    la = ep[E_LAG]
+    es[S_LAG] += la * (raw[C_X2] - es[S_LAG])
+    es[S_LAG + 1] += la * (raw[C_S] - es[S_LAG + 1])
+    raw[C_X2] = es[S_LAG]
+    raw[C_S] = es[S_LAG + 1]
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     ad = ep[E_AD:E_AD + ORDER * ORDER].reshape((ORDER, ORDER))
     bd = ep[E_BD:E_BD + ORDER]
