@@ -232,10 +232,11 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     # velocity channels keeps y1 and phi1 aligned (a lag on y1 alone biases theta1 by
     # -tau_p theta2: M a + B v lagged = M a + B v - tau_p (M j + B a) + ...)
     la = ep[E_LAG]
-    es[S_LAG] += la * (raw[C_X2] - es[S_LAG])
-    es[S_LAG + 1] += la * (raw[C_S] - es[S_LAG + 1])
-    raw[C_X2] = es[S_LAG]
-    raw[C_S] = es[S_LAG + 1]
+    if la < 1.0:  # (la = 1: no lag; skipped, so the thesis's estimator stays bit for bit)
+        es[S_LAG] += la * (raw[C_X2] - es[S_LAG])
+        es[S_LAG + 1] += la * (raw[C_S] - es[S_LAG + 1])
+        raw[C_X2] = es[S_LAG]
+        raw[C_S] = es[S_LAG + 1]
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     ad = ep[E_AD:E_AD + ORDER * ORDER].reshape((ORDER, ORDER))
     bd = ep[E_BD:E_BD + ORDER]
