@@ -15,7 +15,12 @@ takes x_v = u, (7.58)):
   (both +) are right for th6 only. With the printed signs the leakage estimates came out
   with the wrong sign in the campaign (docs/iarc.md).
 * three RLS updates (:func:`hydraulic_ftc.estimation.rls.rls_step`), gated while the
-  filtered velocity is below the gate (ch. 11.3.1, fig. 11.4);
+  filtered velocity is below the gate (ch. 11.3.1, fig. 11.4); estimators 2 and 3 may have
+  their own gate (``flow_velocity_gate_mm_s``, 0 in the `robust` preset: the leak flows and
+  A/V stays excited while the rod stands still); the ``estimator_active`` diagnostic is
+  estimator 1's gate;
+* optionally (``match_pressure_lag``) estimator 1's velocity channels x2, S(x2) pass the
+  pressure transducers' first-order lag before the filter bank, as y1 = p1 A1 - p2 A2 does;
 * theta5 is estimated by estimators 2 and 3; the law uses their information-weighted
   mean (:func:`hydraulic_ftc.estimation.rls.fuse_theta5`, weights 1 / Gamma_11).
 """
