@@ -5,8 +5,9 @@ re-estimation) with the gains preset ``robust`` in both load modes (the scenario
 emulated load and ``ideal``: a real 6.5 t inertia), writes the reports into
 ``bench/tuning/campaign_robust_<mode>/`` and the table with the issue's targets into the
 ``robust_tuning`` entry of bench/results.json. Also evaluates ``robust``, ``tuned`` and
-``ga`` on the tuning conditions (tuning/problems.ROBUST_CONDITIONS) and reads the GA's
-summary (bench/tuning/ga_gains_robust/summary.json).
+``ga`` (and ``robust_model``, the previous default) on the tuning conditions
+(tuning/problems.ROBUST_CONDITIONS) and reads the GA's summary
+(bench/tuning/ga_gains_robust_none/summary.json, the run that produced ``robust``).
 
     PYTHONPATH=src python bench/robust_tuning_results.py [--workers 2]
 """
@@ -75,7 +76,7 @@ def conditions() -> dict:
     p = RobustGainProblem()
     p.validate()
     out = {}
-    for g in (GAINS, "tuned", "ga"):
+    for g in (GAINS, "robust_model", "tuned", "ga"):
         per = p.evaluate_conditions(load_gains(g))
         out[g] = {r["condition"]: (round(r["rms_position_error_mm"], 4)
                                    if r["status"] == "ok" else r["status"]) for r in per}
@@ -85,22 +86,24 @@ def conditions() -> dict:
 def main() -> None:
     from bench_simulator import machine, merge_results
 
+    from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
+
     workers = int(sys.argv[sys.argv.index("--workers") + 1]) if "--workers" in sys.argv \
         else None
     entry = {"date": dt.date.today().isoformat(), "machine": machine(), "gains": GAINS,
-             "estimator": "cutoff_4hz",
+             "estimator": DEFAULT_ESTIMATOR,
              "targets": {"nominal_rms_mm": NOMINAL_TARGET_MM,
                          "fault_rms_over_nominal": FAULT_RATIO_TARGET,
                          "mass_reconvergence_s": RECONV_TARGET_S},
              "command": "PYTHONPATH=src python bench/robust_tuning_results.py"}
-    ga = HERE / "tuning" / "ga_gains_robust" / "summary.json"
+    ga = HERE / "tuning" / "ga_gains_robust_none" / "summary.json"
     if ga.exists():
         s = json.loads(ga.read_text())
         entry["ga"] = {"evaluations": s.get("evaluations"), "wall_s": s.get("wall_s"),
                        "generations": len(s.get("history", [])),
                        "population": s.get("ga", {}).get("population_used"),
                        "best_cost_mm": 1e3 * s["best"]["cost"],
-                       "cost": s.get("cost"), "folder": "bench/tuning/ga_gains_robust"}
+                       "cost": s.get("cost"), "folder": "bench/tuning/ga_gains_robust_none"}
     entry["tuning_conditions_rms_mm"] = conditions()
     for mode in MODES:
         r = run_mode(mode, workers)

@@ -98,3 +98,31 @@ def test_cli_bad_quantile_exits_2_and_writes_nothing(tmp_path):
     assert res.exit_code == 2
     assert "quantile" in res.output
     assert not out.exists()
+
+
+def test_the_problem_tunes_gains_for_its_law_form():
+    # the form is part of the gain set it produces (config.iarc.Gains.acceleration_estimate,
+    # docs/iarc.md "Acceleration estimate"); the shipped robust gains came from this problem
+    p = RobustGainProblem(bounds="wide2", acceleration_estimate="none",
+                          initial=("robust", "tuned"))
+    x = p.initial_x()
+    g = p.settings_from(x[0])
+    assert g.acceleration_estimate == "none"
+    assert p.iarc_options(g).settings.acceleration_estimate == "none"
+    # the default problem keeps the thesis's form (7.44)
+    q = RobustGainProblem()
+    assert q.iarc_options(q.settings_from(q.initial_x()[0])).settings.acceleration_estimate \
+        == "model"
+
+
+def test_cli_bad_law_form_exits_2_and_writes_nothing(tmp_path):
+    from typer.testing import CliRunner
+
+    from hydraulic_ftc.cli import app
+
+    out = tmp_path / "r"
+    res = CliRunner().invoke(app, ["tune", "robust", "--acceleration-estimate", "modle",
+                                   "--out", str(out), "--workers", "1"])
+    assert res.exit_code == 2
+    assert "acceleration-estimate" in res.output
+    assert not out.exists()

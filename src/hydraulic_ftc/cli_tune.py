@@ -189,6 +189,9 @@ def register(app: typer.Typer) -> None:
         initial: Annotated[str, typer.Option(
             help="comma-separated gain presets put into the initial population")] = (
             "tuned,ga"),
+        acceleration_estimate: Annotated[str, typer.Option(
+            help="law form the gains are tuned for: model (7.44) | none "
+                 "(docs/iarc.md)")] = "model",
     ) -> None:
         """Robust gains: worst-case RMS position error over both load modes and plant
         mismatch corners (flow gain +-15 %, volumes +-30 %, beta +-30 %, +1 ms delay),
@@ -196,8 +199,11 @@ def register(app: typer.Typer) -> None:
         from hydraulic_ftc.tuning.problems import RobustGainProblem
 
         init = tuple(s.strip() for s in initial.split(",") if s.strip())
+        if acceleration_estimate not in ("model", "none"):
+            _fail(f"--acceleration-estimate: {acceleration_estimate!r}; valid: model, none")
         problem = RobustGainProblem(ranges=ranges, bounds=bounds, estimator=estimator,
-                                    duration=duration, quantile=quantile, initial=init)
+                                    duration=duration, quantile=quantile, initial=init,
+                                    acceleration_estimate=acceleration_estimate)
         _run(problem, generations, population, seed, workers, scheduler, out, resume)
 
     @tune_app.command("estimator")

@@ -79,6 +79,13 @@ GAIN_BOUNDS: dict[str, tuple[Variable, ...]] = {
         Variable("k3", 1.0, 1000.0, 1e-10, "m2/(s N)", "tuning/simple.py space"),
         Variable("k_scale", 1.0, 2000.0, 1.0, "1/m", "tuning/simple.py space"),
     ),
+    # `wide` with k1 and k2, k3 further up: the `robust` gains ended at k1's bound of `wide`
+    "wide2": (
+        Variable("k1", 20.0, 600.0, 0.05, "1/s", "wide, k1 x2.4 (robust ended at 250)"),
+        Variable("k2", 1.0, 5000.0, 1.0, "Ns/m", "wide, x2.5"),
+        Variable("k3", 1.0, 3000.0, 1e-10, "m2/(s N)", "wide, x3"),
+        Variable("k_scale", 1.0, 2000.0, 1.0, "1/m", "tuning/simple.py space"),
+    ),
 }
 # cost of the gain problem: (8.2) is the thesis's final choice; (D.2) its first one
 GAIN_COSTS = {
@@ -340,6 +347,7 @@ class GainProblem:
     penalty: float = 100.0  # a good run costs ~0.05-1 m/s^2 (~1 mm/s, ~0.1 mm)
     record_every: int = 1
     cost: str = "acceleration"
+    acceleration_estimate: str = "model"  # the law form tuned for (IarcSettings)
 
     kind = "gains"
 
@@ -427,6 +435,7 @@ class GainProblem:
             vals["eps2"], vals["eps3"] = self.fixed_eps()
         b = self.base()
         return Gains(name="ga", pressure_filter_hz=b.pressure_filter_hz,
+                     acceleration_estimate=self.acceleration_estimate,
                      source="hydraulic_ftc.tuning (pymoo GA)", **vals)
 
     def x_from(self, gains) -> np.ndarray:
