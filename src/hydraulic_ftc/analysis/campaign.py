@@ -358,20 +358,19 @@ def failed_runs_md(rows: list[dict], what) -> list[str]:
     return L + [""]
 
 
-def write_compare(rows, opt, pid_rec, out, wall_s, folder=None) -> dict[str, Path]:
-    import markdown
+def options_json(opt: CampaignOptions) -> dict:
+    """The campaign options as JSON-ready values (tuples as lists)."""
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in opt.__dict__.items()}
 
+
+def write_compare(rows, opt, pid_rec, out, wall_s, folder=None) -> dict[str, Path]:
+    from hydraulic_ftc.analysis.html import markdown_page
     from hydraulic_ftc.outputs import write_files
 
     md = compare_markdown(rows, opt, pid_rec, wall_s)
-    html = ("<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc comparison"
-            "</title><style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
-            "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
-            "text-align:right}</style></head><body>"
-            + markdown.markdown(md, extensions=["tables"]) + "</body></html>")
-    doc = {"options": {k: (list(v) if isinstance(v, tuple) else v)
-                       for k, v in opt.__dict__.items()},
-           "pid_design": pid_rec, "wall_s": wall_s, "cases": rows}
+    html = markdown_page("comparison", md)
+    doc = {"options": options_json(opt), "pid_design": pid_rec, "wall_s": wall_s,
+           "cases": rows}
     return write_files(out, "campaign", {
         "compare.md": md, "compare.html": html,
         "compare.json": json.dumps(doc, indent=2, allow_nan=False)}, folder=folder)
@@ -627,9 +626,8 @@ def write_report(results: list[dict], opt: CampaignOptions, outdir: str | Path,
     the folder is touched. ``folder``: an OutputFolder already acquired (the CLI checks and
     locks it before the runs).
     """
-    import markdown
-
     from hydraulic_ftc.analysis import campaign_plots as cplots
+    from hydraulic_ftc.analysis.html import markdown_page
     from hydraulic_ftc.outputs import OutputFolder
     from hydraulic_ftc.sim.result import _settings_json
 
@@ -657,13 +655,7 @@ def write_report(results: list[dict], opt: CampaignOptions, outdir: str | Path,
                                                       allow_nan=False), encoding="utf-8")
         md = _markdown(results, opt, doc, fig_files, summary_fig, wall_s)
         (tmp / "report.md").write_text(md, encoding="utf-8")
-        html_body = markdown.markdown(md, extensions=["tables"])
-        (tmp / "report.html").write_text(
-            "<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc campaign"
-            "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
-            "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
-            "text-align:right}img{max-width:100%}</style></head><body>"
-            + html_body + "</body></html>", encoding="utf-8")
+        (tmp / "report.html").write_text(markdown_page("campaign", md), encoding="utf-8")
         fo.commit()
         outdir = fo.path
         return {"report": outdir / "report.md", "html": outdir / "report.html",
@@ -699,8 +691,7 @@ def _campaign_json(results, opt, wall_s) -> dict:
         })
     first = next((r for r in results if "error" not in r), {})
     return {
-        "options": {k: (list(v) if isinstance(v, tuple) else v)
-                    for k, v in opt.__dict__.items()},
+        "options": options_json(opt),
         "iarc": first.get("iarc", {}),
         "wall_s": wall_s,
         "thesis_table_11_2": THESIS_TABLE_11_2,

@@ -513,8 +513,9 @@ def summarise(study: Study, rows: list[dict]) -> dict:
 def write_report(study: Study, rows: list[dict], folder, wall_s: float | None,
                  workers_desc: str) -> dict[str, Path]:
     """report.md / report.html, figures/*.png and results.parquet (atomically)."""
-    import markdown
     import matplotlib
+
+    from hydraulic_ftc.analysis.html import markdown_page
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -572,13 +573,8 @@ def write_report(study: Study, rows: list[dict], folder, wall_s: float | None,
     (tmp / "summary.json").write_text(json.dumps(_jsonable(
         {"study": study.model_dump(), "wall_s": wall_s, "workers": workers_desc,
          "summary": summ}), indent=2, allow_nan=False), encoding="utf-8")
-    body = markdown.markdown(md, extensions=["tables"])
-    (tmp / "report.html").write_text(
-        "<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc robustness"
-        "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
-        "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px}"
-        "img{max-width:100%}</style></head><body>" + body + "</body></html>",
-        encoding="utf-8")
+    (tmp / "report.html").write_text(markdown_page("robustness", md, numeric_tables=False),
+                                     encoding="utf-8")
     folder.commit(keep=(RESULTS_NAME, STUDY_NAME))
     out = Path(folder.path)
     return {n: out / n for n in ("report.md", "report.html", "results.parquet",

@@ -188,18 +188,13 @@ def sensor_sets_markdown(rows: list[dict], opt: CampaignOptions, sets, modes,
 
 
 def write_sensor_sets(rows, opt, sets, modes, out, wall_s, folder=None) -> dict[str, Path]:
-    import markdown
-
+    from hydraulic_ftc.analysis.campaign import options_json
+    from hydraulic_ftc.analysis.html import markdown_page
     from hydraulic_ftc.outputs import write_files
 
     md = sensor_sets_markdown(rows, opt, sets, modes, wall_s)
-    html = ("<!doctype html><html><head><meta charset='utf-8'><title>hydraulic_ftc sensor sets"
-            "</title><style>body{font-family:sans-serif;max-width:1200px;margin:auto}"
-            "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 6px;"
-            "text-align:right}</style></head><body>"
-            + markdown.markdown(md, extensions=["tables"]) + "</body></html>")
-    doc = {"options": {k: (list(v) if isinstance(v, tuple) else v)
-                       for k, v in opt.__dict__.items()},
+    html = markdown_page("sensor sets", md)
+    doc = {"options": options_json(opt),
            "sensor_sets": {s: SENSOR_SETS[s][0] for s in sets}, "load_modes": list(modes),
            "wall_s": wall_s, "cases": rows}
     return write_files(out, "campaign", {
