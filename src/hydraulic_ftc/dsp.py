@@ -45,3 +45,12 @@ def c2d_tf(num, den, dt: float, method: str = "bilinear") -> tuple[np.ndarray, n
 def initial_state_for_constant(b, a, x0: float) -> np.ndarray:
     """Filter state so a constant input ``x0`` gives the steady-state output at once."""
     return signal.lfilter_zi(b, a) * x0 if len(a) > 1 else np.zeros(0)
+
+
+def lag_factor(h: float, tau: float) -> float:
+    """Update factor a of a first-order lag y += a (x - y) advanced by steps of ``h`` with the
+    input held: a = 1 - exp(-h / tau), exact for a zero-order-held input; tau <= 0: 1 (no lag).
+    The sensor model's pressure lag and the estimator's matching lag both use it."""
+    import math
+
+    return 1.0 if tau <= 0.0 else -math.expm1(-h / tau)

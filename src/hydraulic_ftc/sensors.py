@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from hydraulic_ftc.dsp import c2d_tf, iir_step
+from hydraulic_ftc.dsp import c2d_tf, iir_step, lag_factor
 from hydraulic_ftc.physics import indices as ix
 
 # sensor parameter vector for the compiled code
@@ -41,7 +41,7 @@ def velocity_differentiator(corners_hz, dt: float) -> tuple[np.ndarray, np.ndarr
 def sensor_vector(sp, substep: float) -> np.ndarray:
     """Pack :class:`~hydraulic_ftc.config.derived.SensorParams` for the kernel."""
     v = np.zeros(N_SP)
-    v[SP_ALPHA] = 1.0 if sp.pressure_tau <= 0 else 1.0 - math.exp(-substep / sp.pressure_tau)
+    v[SP_ALPHA] = lag_factor(substep, sp.pressure_tau)
     v[SP_VEL_FROM_POS] = 1.0 if sp.velocity_from_position else 0.0
     v[SP_VEL_SENSOR] = 1.0 if sp.velocity_sensor else 0.0
     v[SP_VEL_FAILED] = 0.0

@@ -42,6 +42,7 @@ from hydraulic_ftc.control.iarc import (
     IP_V02,
 )
 from hydraulic_ftc.control.layout import Field, Layout
+from hydraulic_ftc.dsp import lag_factor
 from hydraulic_ftc.estimation.filters import butter_svf, svf_bank_step
 from hydraulic_ftc.estimation.rls import (
     INFO_RESETS,
@@ -156,9 +157,7 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
     ep[E_VGATE] = settings.velocity_gate_m_s
     ep[E_AGATE] = settings.acceleration_gate_m_s2
     ep[E_VGATE_FLOW] = settings.flow_velocity_gate_m_s
-    ep[E_LAG] = 1.0
-    if settings.match_pressure_lag and pressure_tau_s > 0.0:
-        ep[E_LAG] = -math.expm1(-dt / pressure_tau_s)
+    ep[E_LAG] = lag_factor(dt, pressure_tau_s) if settings.match_pressure_lag else 1.0
     for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
         blk = f"rls{i + 1}."
         ep[PARAMS.slice(blk + "nu").start] = arr.nu
