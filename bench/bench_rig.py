@@ -178,25 +178,6 @@ def step_timing(seconds: float = 20.0) -> dict:
             "how": "perf_counter_ns around each call from Python, 20 s sine replay, one core"}
 
 
-def undisturbed_tracking(d: dict, window_s: float = 0.5, late_s: float = 3e-3) -> dict:
-    """RMS position error over the samples with no watchdog / stall / late wake-up in the
-    preceding ``window_s`` (see the module text)."""
-    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
-    e = (d["x"] - d["x_ref"]) * 1e3
-    h = d["health"].astype(int)
-    bad = ((h & 2) > 0) | ((h & 4) > 0) | (d["lateness"] > late_s)
-    n = int(round(window_s * 1000))
-    cs = np.cumsum(bad)
-    prev = np.concatenate([np.zeros(n), cs[:-n]])
-    ok = m & ((cs - prev) == 0)
-    return {"rms_mm": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None,
-            "fraction_of_trajectory": float(ok.sum() / max(m.sum(), 1)),
-            "rms_disturbed_mm": float(np.sqrt(np.mean(e[m & ~ok] ** 2))) if (m & ~ok).any()
-            else None,
-            "rule": f"no bench watchdog, bench stall or wake-up > {late_s * 1e3:g} ms in the "
-                    f"preceding {window_s:g} s"}
-
-
 def rig_run(scenario: str, duration: float, out: Path, floor: bool, writer: str = "process",
             simulate: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
@@ -223,7 +204,7 @@ def rig_run(scenario: str, duration: float, out: Path, floor: bool, writer: str 
     from hydraulic_ftc.rig.recorder import read_parquet
 
     d = read_parquet(out / "run" / "recording.parquet",
-                     ["lateness", "seq", "mode", "traj_t", "x", "x_ref", "health"])
+                     ["lateness", "seq", "mode", "traj_t", "x", "x_meas", "x_ref", "health"])
     n = len(d["seq"])
     res["writer"] = writer
     res["misses_over_1_period_per_minute"] = float(
@@ -236,6 +217,8 @@ def rig_run(scenario: str, duration: float, out: Path, floor: bool, writer: str 
         res["floor_sleep_then_spin"] = json.loads((out / "floor.json").read_text())
         fp99 = res["floor_sleep_then_spin"]["lateness_us"]["p99"]
         res["lateness_p99_over_floor_p99"] = summ["timing_us"]["lateness"]["p99"] / fp99
+    from hydraulic_ftc.rig.commands import undisturbed_tracking
+
     und = undisturbed_tracking(d)
     if not simulate:
         return res

@@ -78,6 +78,11 @@ def test_rig_run_end_to_end(tmp_path):
     # unstable loop still fails.
     assert tr["median_abs_position_error_mm"] < 0.4
     assert tr["rms_position_error_mm"] < 3.0
+    # the same figure over the samples no stall disturbed (rig.commands.undisturbed_mask)
+    und = tr["undisturbed"]
+    assert 0.0 <= und["fraction_of_trajectory"] <= 1.0
+    if und["fraction_of_trajectory"] > 0.3:
+        assert und["median_abs_mm"] < 0.4, und
     # the measurements came over UDP from the bench process, commands went back
     moving = d["mode"] == 2
     assert np.all(d["enable"][moving] == 1) and np.max(np.abs(d["u_t_v"][moving])) > 0.5
@@ -204,3 +209,26 @@ def test_a_runtime_never_takes_or_stops_another_runs_bench():
             ours.kill()
         control({"op": "shutdown"}, ("127.0.0.1", bport))
         th.join(timeout=10)
+
+
+def test_undisturbed_mask_leaves_out_half_a_second_after_a_stall():
+    """rig.commands.undisturbed_mask: a sample counts when nothing in the preceding 0.5 s was
+    late by more than 3 ms, a bench stall (health bit 4) or a bench-watchdog closure (bit 2);
+    samples outside the trajectory (mode != 2 or traj_t < 0) never count."""
+    from hydraulic_ftc.rig.commands import undisturbed_mask, undisturbed_tracking
+
+    n = 3000
+    d = {"mode": np.full(n, 2.0), "traj_t": (np.arange(n) - 100) * 1e-3,
+         "health": np.ones(n), "lateness": np.full(n, 2e-4),
+         "x": np.zeros(n), "x_meas": np.zeros(n), "x_ref": np.zeros(n)}
+    d["lateness"][1000] = 0.03  # one 30 ms late wake-up
+    d["health"][2000] = 1 + 4  # one bench stall
+    d["x"][1000:1500] = 1e-3  # 1 mm error only while disturbed
+    ok = undisturbed_mask(d)
+    assert not ok[:100].any()  # before the trajectory
+    assert ok[100:1000].all() and not ok[1000:1500].any() and ok[1500:2000].all()
+    assert not ok[2000:2500].any() and ok[2500:].all()
+    tr = undisturbed_tracking(d)
+    assert tr["rms_mm"] == 0.0 and tr["median_abs_mm"] == 0.0
+    assert tr["rms_disturbed_mm"] == pytest.approx(np.sqrt(0.5))  # 500 of 1000 samples at 1 mm
+    assert tr["fraction_of_trajectory"] == pytest.approx(1900 / 2900)

@@ -149,6 +149,45 @@ class Runtime:
         self.backend.close()
 
 
+UNDISTURBED_WINDOW_S = 0.5
+UNDISTURBED_LATE_S = 3e-3
+
+
+def undisturbed_mask(d: dict, window_s: float = UNDISTURBED_WINDOW_S,
+                     late_s: float = UNDISTURBED_LATE_S) -> np.ndarray:
+    """The trajectory samples the machine left alone: no bench-watchdog closure, bench stall
+    (health bits 2, 4) or wake-up later than ``late_s`` in the preceding ``window_s``.
+
+    On a shared machine the scheduler now and then stalls the runtime or the bench process
+    for tens of milliseconds; the reference runs on, the valves hold (or the bench watchdog
+    closes them) and the error grows with the stall, not with the law. Tracking is reported
+    over the whole run and over these samples (``tracking.undisturbed``)."""
+    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
+    h = d["health"].astype(int)
+    bad = ((h & 2) > 0) | ((h & 4) > 0) | (d["lateness"] > late_s)
+    n = max(int(round(window_s * 1000)), 1)
+    cs = np.cumsum(bad)
+    prev = np.concatenate([np.zeros(min(n, len(cs))), cs[:-n]]) if len(cs) else cs
+    return m & ((cs - prev) == 0)
+
+
+def undisturbed_tracking(d: dict, window_s: float = UNDISTURBED_WINDOW_S,
+                         late_s: float = UNDISTURBED_LATE_S) -> dict:
+    """Position error (true ``x`` where recorded, else measured) over :func:`undisturbed_mask`
+    and over the rest of the trajectory."""
+    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
+    ok = undisturbed_mask(d, window_s, late_s)
+    x = d["x"] if np.all(np.isfinite(d["x"][m])) else d["x_meas"]
+    e = (x - d["x_ref"]) * 1e3
+    return {"rms_mm": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None,
+            "median_abs_mm": float(np.median(np.abs(e[ok]))) if ok.any() else None,
+            "fraction_of_trajectory": float(ok.sum() / max(m.sum(), 1)),
+            "rms_disturbed_mm": float(np.sqrt(np.mean(e[m & ~ok] ** 2))) if (m & ~ok).any()
+            else None,
+            "rule": f"no bench watchdog, bench stall or wake-up > {late_s * 1e3:g} ms in the "
+                    f"preceding {window_s:g} s"}
+
+
 def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
     """summary.json: tracking errors as ``hftc simulate`` reports them, timing, drops, latches."""
     from hydraulic_ftc.analysis.metrics import tracking_summary
@@ -176,6 +215,7 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
         tr["pressures_are_measured"] = True
         tr["trajectory_samples"] = int(np.count_nonzero(moving))
         tr["trajectory_completed_s"] = float(d["traj_t"][moving].max())
+        tr["undisturbed"] = undisturbed_tracking(d)
         out["tracking"] = tr
     lat = d["lateness"] * 1e6
     comp = d["compute"] * 1e6
