@@ -81,7 +81,7 @@ def test_rig_run_end_to_end(tmp_path):
     # the same figure over the samples no stall disturbed (rig.commands.undisturbed_mask)
     und = tr["undisturbed"]
     assert 0.0 <= und["fraction_of_trajectory"] <= 1.0
-    if und["fraction_of_trajectory"] > 0.3:
+    if und["fraction_of_trajectory"] > 0.1:
         assert und["median_abs_mm"] < 0.4, und
     # the measurements came over UDP from the bench process, commands went back
     moving = d["mode"] == 2
