@@ -43,12 +43,14 @@ def test_default_estimator_follows_the_coulomb_steps_on_the_pulse():
 def test_without_a_friction_change_little_changes():
     # measured: nominal pulse 0.0594 -> 0.0589 mm (the limit binds only in the start transient).
     # The default's second change, the leakage estimation (tests/test_estimator_leakage.py),
-    # is taken back here so that only the rate limit differs from cutoff_4hz.
+    # is taken back here so that only the rate limit differs from cutoff_4hz, and so is the
+    # fourth, the flow-gain estimate (tests/test_flow_gain_estimate.py).
     from hydraulic_ftc.config.presets import estimator_preset
 
     c4 = estimator_preset("cutoff_4hz")
     rate_only = estimator_preset("robust").model_copy(update={
-        "flow_velocity_gate_mm_s": None, "estimator2": c4.estimator2, "estimator3": c4.estimator3})
+        "flow_velocity_gate_mm_s": None, "estimator2": c4.estimator2, "estimator3": c4.estimator3,
+        "flow_gain": None})
     a = _run("nominal", rate_only)["rms_position_error_mm"]
     b = _run("nominal", "cutoff_4hz")["rms_position_error_mm"]
     assert abs(a - b) <= 0.05 * b

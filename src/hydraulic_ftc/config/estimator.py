@@ -102,6 +102,31 @@ class PressureEstimator(_Rls):
     )
 
 
+class FlowGainEstimate(_Strict):
+    """Estimators 2 and 3 also estimate the test valve's flow-gain factor κ (issue 10).
+
+    The thesis's (7.2)-(7.3) take the valve flow Q1, Q2 from the controller's bench (7.56); a
+    valve that passes κ x that flow leaves (1 − κ) Q A / V in y2, y3 (7.71)-(7.72), which the
+    constant leak terms θ6, θ7 cannot take up. With this section each of estimators 2, 3 gets
+    a third parameter θ8 = 1 − κ with regressor +(Q1 A1/V1)_f resp. +(Q2 A2/V2)_f:
+
+        y2 = θ5 s x3f + θ6 (A1/V1)_f + θ8 (Q1 A1/V1)_f
+        y3 = θ5 s x4f − θ7 (A2/V2)_f + θ8 (Q2 A2/V2)_f
+
+    The two θ8 are fused by information weight like θ5, and the law's valve inversion
+    (7.56)-(7.58) divides by κ̂ kq instead of kq."""
+
+    gamma0: list[_PosFinite] = Field(
+        min_length=2, max_length=2,
+        description="Γ(0) of θ8 in estimators 2 and 3 [s/m⁴] (θ8 is 1, its regressor m²/s)")
+    theta_dot_max: float = Field(gt=0, allow_inf_nan=True,
+                                 description="rate limit of θ8 [1/s] (7.91); inf allowed")
+    factor_min: float = Field(default=0.7, gt=0, lt=1, allow_inf_nan=False,
+                              description="projection: κ̂ ≥ this [-]")
+    factor_max: float = Field(default=1.3, gt=1, allow_inf_nan=False,
+                              description="projection: κ̂ ≤ this [-]")
+
+
 class EstimatorSettings(_Strict):
     """The estimator of ch. 7.2: SVF cut-off, excitation gates, three RLS settings."""
 
@@ -134,6 +159,11 @@ class EstimatorSettings(_Strict):
         description="estimator 1: pass the velocity channels through the pressure "
         "transducers' first-order lag (the controller bench's sensors.pressure_rise_time_ms) "
         "so that y1 = p1 A1 - p2 A2 and phi1 carry the same lag; False = the thesis",
+    )
+    flow_gain: FlowGainEstimate | None = Field(
+        default=None,
+        description="estimators 2 and 3 also estimate the test valve's flow-gain factor; "
+        "None = the thesis (the bench's flow gain is taken as exact)",
     )
     estimator1: ForceEstimator
     estimator2: PressureEstimator

@@ -252,6 +252,7 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: 
         bad = [i for i in range(7) if not lo[i] <= theta0[i] <= hi[i]]
         raise ConfigError(f"initial estimates outside the parameter ranges: theta{bad}")
     cs[ic.S_THETA:ic.S_THETA + 7] = theta0
+    cs[ic.S_KAPPA] = 1.0  # the bench's flow gain until estimated
     cp[ic.P_OBS:ic.P_OBS + obs.N_OP] = obs.params(opt.observer, bench, theta0, dt,
                                                   (float(lo[0]), float(hi[0])))
     est.set_initial(cp[ic.P_EST:ic.P_EST + est.N_EP], cs[ic.S_EST:ic.S_EST + est.N_ES], theta0)

@@ -121,12 +121,14 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out):
+def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     """One evaluation of the IARC law; writes ``out`` (indices LO_*), returns the command
     (not yet limited to [-1, 1]).
 
     ``th`` are the current estimates theta_hat (7), ``dth`` their rates (for the
-    d alpha2 / d theta_hat term of (7.35)); x1..pt the (filtered) measurements.
+    d alpha2 / d theta_hat term of (7.35)); x1..pt the (filtered) measurements; ``kappa``
+    the test valve's flow-gain factor estimate (1: the bench's kq, the thesis), which the
+    valve inversion (7.56)-(7.58) divides by.
     """
     k1, k2, k3 = lp[IP_K1], lp[IP_K2], lp[IP_K3]
     h2, h3 = lp[IP_H2], lp[IP_H3]
@@ -173,7 +175,7 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out):
     else:
         d1 = max(p1 - pt, dpmin)
         d2 = max(ps - p2, dpmin)
-    den = lp[IP_KQ] * (a1v1 * reg_sqrt(d1, dptr) + a2v2 * reg_sqrt(d2, dptr))
+    den = lp[IP_KQ] * kappa * (a1v1 * reg_sqrt(d1, dptr) + a2v2 * reg_sqrt(d2, dptr))
     u = q_l / den  # unclipped: the kernel limits it to the valve range (and aborts at 1.5)
     out[LO_U] = u
     out[LO_Z1] = z1

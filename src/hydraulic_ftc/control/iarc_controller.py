@@ -61,8 +61,10 @@ DIAG_NAMES = (
     ("eps1", "N"), ("eps2", "m2/s"), ("eps3", "m2/s"),
     ("x_filt", "m"), ("x_ref_filt", "m"),
     *obs.OUT_NAMES,  # the state observer (issue 13)
+    ("flow_gain_hat", "-"),  # 1 - theta8 (config.estimator.FlowGainEstimate; 1 when off)
 )
 N_DIAG = len(DIAG_NAMES)
+D_KAPPA = N_DIAG - 1
 D_THETA = 0
 D_Z1 = 7
 D_F_REF = 13
@@ -96,6 +98,8 @@ STATE = Layout("iarc_state", [
     Field("ref_filt", 4, "SI", "reference filter states: x, v, a, jerk"),
     Field("theta", 7, "SI", "theta_hat used by the law"),
     Field("dtheta", 7, "SI/s", "its rate"),
+    Field("kappa", 1, "-", "test-valve flow-gain factor estimate, used by the law's valve "
+          "inversion (1: the bench's flow gain; config.estimator.FlowGainEstimate)"),
     Field("u_prev", 2, "-", "previous commands (test, load)"),
     Field("load_z", N_LOAD - 1, "-", "force controller state"),
     Field("initialised", 1, "flag", "0 until the first sample initialised the filters"),
@@ -132,6 +136,7 @@ S_IN = STATE.offset("in_filt")
 S_REFF = STATE.offset("ref_filt")
 S_THETA = STATE.offset("theta")
 S_DTHETA = STATE.offset("dtheta")
+S_KAPPA = STATE.offset("kappa")
 S_UPREV = STATE.offset("u_prev")
 S_LOADZ = STATE.offset("load_z")
 S_INIT = STATE.offset("initialised")
@@ -208,7 +213,8 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     dth = cs[S_DTHETA:S_DTHETA + 7]
     active = 0.0
     if cp[P_EST_ON] > 0.5:
-        active = est.step(ep, es, ew, ye, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3])
+        active = est.step(ep, es, ew, ye, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3],
+                          cs[S_KAPPA:S_KAPPA + 1])
     else:
         for i in range(7):
             dth[i] = 0.0
@@ -227,7 +233,7 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
             rf[i] = r[i]
     # 4. the law (7.1, 7.118)
     lo = cw[W_LAW:W_LAW + N_LO]
-    u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], rf, lo)
+    u[0] = iarc_law(lp, th, dth, f[0], f[1], f[2], f[3], f[4], f[5], rf, lo, cs[S_KAPPA])
     cs[S_UPREV] = u[0]
     cs[S_UPREV + 1] = u[1]
     for i in range(7):
@@ -244,3 +250,4 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     diag[D_XF + 1] = rf[0]
     for i in range(obs.N_OUT):
         diag[D_OBS + i] = os[obs.Q_OUT + i]
+    diag[D_KAPPA] = cs[S_KAPPA]

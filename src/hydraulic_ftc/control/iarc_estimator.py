@@ -55,10 +55,10 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import valve_flows
 
 ORDER = 3  # (7.73)
-N_CH = 9  # filter-bank channels
-C_FL, C_X2, C_S, C_Y2, C_X3, C_A1V1, C_Y3, C_X4, C_A2V2 = range(N_CH)
-SIZES = (4, 2, 2)
-THETA_SEL = ((0, 1, 2, 3), (4, 5), (4, 6))  # which theta each estimator holds
+N_CH = 11  # filter-bank channels
+C_FL, C_X2, C_S, C_Y2, C_X3, C_A1V1, C_Y3, C_X4, C_A2V2, C_Q1, C_Q2 = range(N_CH)
+SIZES = (4, 3, 3)  # capacities; estimators 2 and 3 run with 2 unless the flow gain is on
+THETA_SEL = ((0, 1, 2, 3), (4, 5), (4, 6))  # which theta each estimator holds (+ theta8)
 
 
 def _rls_params(n: int) -> Layout:
@@ -93,6 +93,8 @@ PARAMS = Layout("estimator_params", [
           "the gates of estimator 1"),
     Field("lag_a", 1, "-", "1 - exp(-dt/tau_p): the pressure transducers' lag on estimator "
           "1's velocity channels (1 = none)"),
+    Field("n_flow", 1, "count", "parameters of estimators 2 and 3: 2 (the thesis) or 3 (with "
+          "theta8 = 1 - flow-gain factor, config.estimator.FlowGainEstimate)"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
@@ -105,8 +107,8 @@ STATE = Layout("estimator_state", [
 SCRATCH = Layout("estimator_scratch", [
     Field("raw", N_CH, "SI", "raw channel values (7.70)-(7.72)"),
     Field("phi1", 4, "SI", "regressor (7.77)"),
-    Field("phi2", 2, "SI", "regressor (7.78)"),
-    Field("phi3", 2, "SI", "regressor (7.79)"),
+    Field("phi2", 3, "SI", "regressor (7.78) (+ theta8's)"),
+    Field("phi3", 3, "SI", "regressor (7.79) (+ theta8's)"),
     *[Field(f"work{i + 1}", rls_work_size(n), "-", f"RLS {i + 1} scratch")
       for i, n in enumerate(SIZES)],
 ])
@@ -134,10 +136,11 @@ W_WORK1, W_WORK2, W_WORK3 = (SCRATCH.offset(f"work{i}") for i in (1, 2, 3))
 R_GAMMA1 = 4  # n = 4
 R_TDOT1 = 4 + 16
 R_INFO1 = 4 + 16 + 4
-R_GAMMA2 = 2  # n = 2
-R_TDOT2 = 2 + 4
-R_INFO2 = 2 + 4 + 2
-assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(2).offset("info") == R_INFO2
+R_GAMMA2 = 3  # capacity 3: theta 3, gamma 9, theta_dot 3, info
+R_TDOT2 = 3 + 9
+R_INFO2 = 3 + 9 + 3
+assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(3).offset("info") == R_INFO2
+E_NFLOW = PARAMS.offset("n_flow")
 
 
 def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
@@ -158,16 +161,25 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
     ep[E_AGATE] = settings.acceleration_gate_m_s2
     ep[E_VGATE_FLOW] = settings.flow_velocity_gate_m_s
     ep[E_LAG] = lag_factor(dt, pressure_tau_s) if settings.match_pressure_lag else 1.0
+    fg = settings.flow_gain
+    ep[E_NFLOW] = 2.0 if fg is None else 3.0
     for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
         blk = f"rls{i + 1}."
         ep[PARAMS.slice(blk + "nu").start] = arr.nu
         ep[PARAMS.slice(blk + "alpha").start] = arr.alpha
         ep[PARAMS.slice(blk + "rho_max").start] = arr.rho_max
         ep[PARAMS.slice(blk + "rho_min").start] = arr.rho_min
-        PARAMS.view(ep, blk + "gamma0")[:] = arr.gamma0
-        PARAMS.view(ep, blk + "theta_min")[:] = theta_min[list(sel)]
-        PARAMS.view(ep, blk + "theta_max")[:] = theta_max[list(sel)]
-        PARAMS.view(ep, blk + "theta_dot_max")[:] = arr.theta_dot_max
+        n = len(sel)
+        PARAMS.view(ep, blk + "gamma0")[:n] = arr.gamma0
+        PARAMS.view(ep, blk + "theta_min")[:n] = theta_min[list(sel)]
+        PARAMS.view(ep, blk + "theta_max")[:n] = theta_max[list(sel)]
+        PARAMS.view(ep, blk + "theta_dot_max")[:n] = arr.theta_dot_max
+        if i > 0:  # theta8 = 1 - kappa: its slot (unused when n_flow = 2)
+            g = 1.0 if fg is None else fg.gamma0[i - 1]
+            PARAMS.view(ep, blk + "gamma0")[2] = g
+            PARAMS.view(ep, blk + "theta_min")[2] = 0.0 if fg is None else 1.0 - fg.factor_max
+            PARAMS.view(ep, blk + "theta_max")[2] = 0.0 if fg is None else 1.0 - fg.factor_min
+            PARAMS.view(ep, blk + "theta_dot_max")[2] = 1.0 if fg is None else fg.theta_dot_max
     return ep
 
 
@@ -175,8 +187,14 @@ def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
     """theta_hat(0) and Gamma(0) = diag(gamma0) (7.89) of the three estimators."""
     for i, sel in enumerate(THETA_SEL):
         blk = f"rls{i + 1}."
-        STATE.view(es, blk + "theta")[:] = theta0[list(sel)]
-        STATE.view(es, blk + "gamma")[:] = np.diag(PARAMS.view(ep, blk + "gamma0")).ravel()
+        m = SIZES[i]
+        n = m if i == 0 else int(ep[E_NFLOW])
+        th = np.zeros(m)
+        th[:len(sel)] = theta0[list(sel)]  # theta8(0) = 0: the bench's flow gain
+        STATE.view(es, blk + "theta")[:] = th
+        g = np.zeros(m * m)
+        g[:n * n] = np.diag(PARAMS.view(ep, blk + "gamma0")[:n]).ravel()  # n x n, row major
+        STATE.view(es, blk + "gamma")[:] = g
 
 
 @njit(cache=True, error_model="numpy")
@@ -196,6 +214,8 @@ def _signals(y, u_prev, lp, raw):
     raw[C_Y3] = a2 * a2 / v2 * x2 + q2 * a2 / v2  # y3 (7.72)
     raw[C_X4] = p2 * a2
     raw[C_A2V2] = a2 / v2
+    raw[C_Q1] = q1 * a1 / v1  # theta8's regressors (config.estimator.FlowGainEstimate)
+    raw[C_Q2] = q2 * a2 / v2
 
 
 @njit(cache=True, error_model="numpy")
@@ -213,20 +233,23 @@ def init_state(ep, es, ew, y, lp):
 
 
 @njit(cache=True, error_model="numpy")
-def _run_rls(ep, es, work, eo, so, n, phi, yv, dt, update):
+def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update):
+    """RLS of an estimator whose blocks have capacity ``m``, with ``n`` <= m parameters
+    active (the first n; Gamma the first n x n entries, row major)."""
     theta = es[so:so + n]
-    gamma = es[so + n:so + n + n * n].reshape((n, n))
-    tdot = es[so + n + n * n:so + 2 * n + n * n]
-    info = es[so + 2 * n + n * n:so + 2 * n + n * n + 2].view(np.int64)
+    gamma = es[so + m:so + m + n * n].reshape((n, n))
+    tdot = es[so + m + m * m:so + m + m * m + n]
+    info = es[so + 2 * m + m * m:so + 2 * m + m * m + 2].view(np.int64)
     b = eo + 4
-    return rls_step(theta, gamma, phi, yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
-                    ep[b:b + n], ep[b + n:b + 2 * n], ep[b + 2 * n:b + 3 * n],
-                    ep[b + 3 * n:b + 4 * n], update, work, tdot, info)
+    return rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
+                    ep[b:b + n], ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
+                    ep[b + 3 * m:b + 3 * m + n], update, work, tdot, info)
 
 
 @njit(cache=True, error_model="numpy")
-def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
-    """One estimator sample; writes the law's theta_hat ``th`` and rates ``dth``.
+def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa):
+    """One estimator sample; writes the law's theta_hat ``th`` and rates ``dth``, and into
+    ``kappa[0]`` the flow-gain factor estimate 1 - theta8 (1.0 when it is not estimated).
 
     Returns 1.0 when the estimators updated (excitation gate open), else 0.0.
     """
@@ -255,17 +278,20 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     phi1[1] = x2f
     phi1[2] = z[C_S, 0]
     phi1[3] = -1.0  # (-1)_f of a constant
-    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 20], EP1, ES1, 4, phi1,
+    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 20], EP1, ES1, 4, 4, phi1,
                           z[C_FL, 0], dt, update)
-    phi2 = ew[W_PHI2:W_PHI2 + 2]
+    nf = int(ep[E_NFLOW])
+    phi2 = ew[W_PHI2:W_PHI2 + 3]
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
-    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 6], EP2, ES2, 2, phi2,
+    phi2[2] = z[C_Q1, 0]  # +theta8 Q1 A1/V1 (FlowGainEstimate)
+    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 12], EP2, ES2, 3, nf, phi2,
                           z[C_Y2, 0], dt, update_p)
-    phi3 = ew[W_PHI3:W_PHI3 + 2]
+    phi3 = ew[W_PHI3:W_PHI3 + 3]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
-    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 6], EP3, ES3, 2, phi3,
+    phi3[2] = z[C_Q2, 0]  # +theta8 Q2 A2/V2
+    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 12], EP3, ES3, 3, nf, phi3,
                           z[C_Y3, 0], dt, update_p)
     for i in range(4):
         th[i] = es[ES1 + i]
@@ -280,6 +306,11 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out):
     dth[5] = es[ES2 + R_TDOT2 + 1]
     th[6] = es[ES3 + 1]
     dth[6] = es[ES3 + R_TDOT2 + 1]
+    kappa[0] = 1.0
+    if nf == 3:  # theta8 of both chambers, information-weighted like theta5
+        n3 = 3 + 1  # Gamma[2, 2] in a 3 x 3 row-major block
+        kappa[0] = 1.0 - fuse_theta5(es[ES2 + 2], es[ES2 + R_GAMMA2 + 2 * n3],
+                                     es[ES3 + 2], es[ES3 + R_GAMMA2 + 2 * n3])
     return 1.0 if update else 0.0
 
 

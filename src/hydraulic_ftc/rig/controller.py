@@ -34,6 +34,7 @@ STATE_LAYOUT = (
     ("ref_filter", ic.STATE.offset("ref_filt"), 4, "-"),
     ("theta_hat", ic.STATE.offset("theta"), 7, "SI"),
     ("dtheta_hat", ic.STATE.offset("dtheta"), 7, "SI/s"),
+    ("flow_gain_hat", ic.STATE.offset("kappa"), 1, "-"),
     ("u_prev", ic.STATE.offset("u_prev"), 2, "-"),
     ("force_ctrl", ic.STATE.offset("load_z"), ic.N_LOAD - 1, "-"),
     ("initialised", ic.STATE.offset("initialised"), 1, "-"),

@@ -1,0 +1,104 @@
+"""The test valve's flow-gain estimate (config.estimator.FlowGainEstimate, issue 10).
+
+The thesis's continuity equations (7.2)-(7.3) take the valve flow from the controller's bench.
+A plant whose valve passes kappa x that flow leaves (1 - kappa) Q A / V in y2, y3 (7.71)-(7.72);
+estimators 2 and 3 then carry theta8 = 1 - kappa with regressor (Q A / V)_f, and the law's
+valve inversion (7.56)-(7.58) divides by kappa_hat kq. Reference figures: the same controller
+built from the plant's own bench (an oracle for the flow gain, bench/limits_diagnosis.py).
+"""
+
+import functools
+
+import numpy as np
+import pytest
+
+import hydraulic_ftc as hf
+from hydraulic_ftc.config.estimator import FlowGainEstimate
+from hydraulic_ftc.config.presets import estimator_preset
+from hydraulic_ftc.config.scenario import apply_mismatch, load_scenario
+from hydraulic_ftc.control import iarc as law
+from hydraulic_ftc.control.settings import iarc_options
+from hydraulic_ftc.errors import ConfigError
+
+
+@functools.lru_cache(maxsize=None)
+def _run(kappa: float, estimate: bool, oracle: bool = False, seed: int = 11):
+    """nominal, sine, 10 s, emulated load, noise; the plant's flow gain kappa x the bench's."""
+    b0 = hf.load_bench()
+    plant = apply_mismatch(b0, {"test_valve_flow_gain_factor": kappa})
+    est = estimator_preset("robust")
+    if not estimate:
+        est = est.model_copy(update={"flow_gain": None})
+    sc = load_scenario("nominal").model_copy(update={"seed": seed,
+                                                     "load_mode": "force_controller"})
+    r = hf.simulate(trajectory="sine", duration=10.0, controller="iarc", scenario=sc,
+                    iarc=iarc_options(estimator=est), noise=True, bench=plant,
+                    controller_bench=plant if oracle else b0)
+    e = r["x_ref"] - r["x"]
+    return 1e3 * float(np.sqrt(np.mean(e ** 2))), np.asarray(r["flow_gain_hat"])
+
+
+def test_the_default_estimates_the_flow_gain():
+    assert estimator_preset("robust").flow_gain is not None
+    assert estimator_preset("table_8_3").flow_gain is None  # the thesis: kq taken as exact
+
+
+def test_without_the_estimate_kappa_hat_stays_one():
+    rms, k = _run(0.85, estimate=False)
+    assert np.all(k == 1.0)
+    assert rms > 0.15  # measured 0.209 mm: the tail of the Monte Carlo study
+
+
+@pytest.mark.parametrize("kappa", [0.85, 1.15])
+def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
+    rms_off, _ = _run(kappa, estimate=False)
+    rms_on, k = _run(kappa, estimate=True)
+    rms_oracle, _ = _run(kappa, estimate=False, oracle=True)
+    # the estimate moves from 1 towards kappa by more than half the way (measured 0.892 for
+    # 0.85, 1.125 for 1.15: theta5 s x3f and theta8 (Q A/V)_f are nearly collinear on a sine,
+    # both go with the velocity, so part of the error stays with theta5)
+    assert abs(k[-1] - kappa) < 0.5 * abs(1.0 - kappa)
+    # and most of the tracking error goes (measured 0.209 -> 0.075, 0.134 -> 0.057 mm,
+    # the oracle 0.032 mm)
+    assert rms_on < 0.5 * rms_off
+    assert rms_on < 3.0 * rms_oracle
+
+
+def test_on_the_exact_plant_the_estimate_costs_little():
+    rms_off, _ = _run(1.0, estimate=False)
+    rms_on, k = _run(1.0, estimate=True)
+    assert abs(k[-1] - 1.0) < 0.05  # measured 1.028
+    assert rms_on < 1.2 * rms_off  # measured 0.0298 vs 0.0320 mm
+
+
+def test_the_law_divides_the_valve_flow_by_kappa():
+    """(7.56)-(7.58): u = Q_L / (kappa kq (...)); at kappa = 1 the thesis's law bit for bit."""
+    from hydraulic_ftc.config import load_bench, plant_params
+    from hydraulic_ftc.config.presets import iarc_settings
+
+    lp = law.law_params(iarc_settings(), plant_params(load_bench()))
+    th = np.array([6525.0, 16500.0, 120.0, 0.0, 1 / 7e8, 0.0, 0.0])
+    dth = np.zeros(7)
+    r = np.array([0.01, 0.05, 0.2, 0.0])
+    out1, out2, out3 = (np.zeros(law.N_LO) for _ in range(3))
+    args = (0.0102, 0.049, 80e5, 100e5, 180e5, 1e5, r)
+    u_thesis = law.iarc_law(lp, th, dth, *args, out1)
+    u1 = law.iarc_law(lp, th, dth, *args, out2, 1.0)
+    u085 = law.iarc_law(lp, th, dth, *args, out3, 0.85)
+    assert u1 == u_thesis
+    assert u085 == pytest.approx(u_thesis / 0.85, rel=1e-12)
+    assert out3[law.LO_QL] == out1[law.LO_QL]  # the same desired flow, a larger opening
+
+
+def test_bad_flow_gain_settings_name_the_field():
+    with pytest.raises(ValueError, match="factor_min"):
+        FlowGainEstimate(gamma0=[1.0, 1.0], theta_dot_max=1.0, factor_min=1.2)
+    with pytest.raises(ValueError, match="gamma0"):
+        FlowGainEstimate(gamma0=[1.0], theta_dot_max=1.0)
+    base = estimator_preset("robust").model_dump()
+    base["flow_gain"]["factor_max"] = 0.9
+    from hydraulic_ftc.config.estimator import EstimatorSettings
+    from hydraulic_ftc.config.loader import validate_dict
+
+    with pytest.raises(ConfigError, match="factor_max"):
+        validate_dict(EstimatorSettings, base, source="test")
