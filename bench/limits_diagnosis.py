@@ -2,9 +2,10 @@
 
 1. **Flow-gain mismatch** (Monte Carlo p95 / nominal): the plant's test-valve flow gain 0.85,
    1.0 or 1.15 x the controller's, every other parameter nominal; the controller built from
-   the nominal bench (what the campaign and ``hftc robustness`` do) against the same
-   controller built from the plant's own bench (an *oracle*: what a perfect flow-gain
-   estimate would give). Cases nominal and leakage, sine, 10 s (the study's length),
+   the nominal bench (what the campaign and ``hftc robustness`` do) without and with the
+   flow-gain estimate (the default estimator ``robust`` with / without its ``[flow_gain]``),
+   against the controller built from the plant's own bench without the estimate (an
+   *oracle*: what a perfect flow-gain estimate would give). Cases nominal and leakage, sine, 10 s (the study's length),
    emulated load, noise seeds 11-13 (not the campaign's or the tuning's seeds).
 2. **Mass re-convergence** (<= 5 s after the mass step): ``mass_step`` sine, seeds 2-5,
    emulated load, with all sensor noise, with one noise source switched off in the
@@ -43,18 +44,25 @@ NOISE_OFF = {"all noise": None,
              "no noise at all": "all"}
 
 
+FLOW_VARIANTS = ("no_estimate", "estimate", "oracle")
+
+
 def _flow(args):
-    scen, f, oracle, seed = args
+    scen, f, variant, seed = args
     import hydraulic_ftc as hf
-    from hydraulic_ftc.analysis.campaign import CampaignOptions, iarc_options
+    from hydraulic_ftc.config.presets import estimator_preset
     from hydraulic_ftc.config.scenario import apply_mismatch, load_scenario
+    from hydraulic_ftc.control.settings import iarc_options
 
     b0 = hf.load_bench()
     plant = apply_mismatch(b0, {"test_valve_flow_gain_factor": f})
+    est = estimator_preset("robust")
+    if variant != "estimate":
+        est = est.model_copy(update={"flow_gain": None})
     sc = load_scenario(scen).model_copy(update={"seed": seed, "load_mode": "force_controller"})
     res = hf.simulate(trajectory="sine", duration=10.0, controller="iarc", scenario=sc,
-                      iarc=iarc_options(CampaignOptions()), noise=True, bench=plant,
-                      controller_bench=plant if oracle else b0)
+                      iarc=iarc_options(estimator=est), noise=True, bench=plant,
+                      controller_bench=plant if variant == "oracle" else b0)
     e = res["x_ref"] - res["x"]
     return args, 1e3 * float(np.sqrt(np.mean(e ** 2)))
 
@@ -87,24 +95,25 @@ def main() -> None:
     from bench_simulator import machine, merge_results
 
     t0 = time.time()
-    flow_jobs = [(s, f, o, seed) for s in FLOW_SCENARIOS for f in FLOW_FACTORS
-                 for o in (False, True) for seed in FLOW_SEEDS]
+    flow_jobs = [(s, f, v, seed) for s in FLOW_SCENARIOS for f in FLOW_FACTORS
+                 for v in FLOW_VARIANTS for seed in FLOW_SEEDS]
     mass_jobs = [(lab, seed, "sine") for lab in NOISE_OFF for seed in MASS_SEEDS] + [
         (lab, seed, "pulse") for lab in ("all noise", "no noise at all") for seed in MASS_SEEDS]
     with ProcessPoolExecutor(max_workers=2) as ex:
         flow = list(ex.map(_flow, flow_jobs))
         mass = list(ex.map(_mass, mass_jobs))
     ft = {}
-    for (s, f, o, _seed), r in flow:
-        ft.setdefault(s, {}).setdefault(f"{f:g}", {}).setdefault(
-            "oracle" if o else "nominal_controller", []).append(r)
+    for (s, f, v, _seed), r in flow:
+        ft.setdefault(s, {}).setdefault(f"{f:g}", {}).setdefault(v, []).append(r)
     flow_out = {s: {f: {k: float(np.mean(v)) for k, v in d.items()} for f, d in fs.items()}
                 for s, fs in ft.items()}
-    print("| case | plant flow gain | controller: nominal bench | controller: plant's bench |")
-    print("|---|---|---|---|")
+    print("| case | plant flow gain | nominal bench, no estimate | nominal bench, estimate | "
+          "plant's bench (oracle) |")
+    print("|---|---|---|---|---|")
     for s, fs in flow_out.items():
         for f, d in fs.items():
-            print(f"| {s} sine | {f} | {d['nominal_controller']:.3f} mm | {d['oracle']:.3f} mm |")
+            print(f"| {s} sine | {f} | {d['no_estimate']:.3f} mm | {d['estimate']:.3f} mm | "
+                  f"{d['oracle']:.3f} mm |")
     mass_out = {}
     for (lab, seed, traj), times, bias, std in mass:
         e = mass_out.setdefault(f"{traj}, {lab}", {"reconvergence_s": {}, "bias_kg": [], "std_kg": []})

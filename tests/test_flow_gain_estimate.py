@@ -102,3 +102,22 @@ def test_bad_flow_gain_settings_name_the_field():
 
     with pytest.raises(ConfigError, match="factor_max"):
         validate_dict(EstimatorSettings, base, source="test")
+
+
+def test_without_a_velocity_sensor_the_flow_gain_is_held():
+    """theta8 is identified from the balance of valve flow and measured piston velocity in
+    (7.2)-(7.3); once the velocity is the observer's (sensor failed, issue 13) it is held at
+    its last value, and estimators 2 and 3 go on with theta5 and the leak."""
+    b0 = hf.load_bench()
+    plant = apply_mismatch(b0, {"test_valve_flow_gain_factor": 0.85})
+    sc = load_scenario("velocity_sensor_failure")
+    t_f = sc.sensor_faults.velocity_fails_at_s
+    r = hf.simulate(controller="iarc", scenario=sc, iarc=iarc_options(), bench=plant,
+                    controller_bench=b0)
+    t, k = r["t"], np.asarray(r["flow_gain_hat"])
+    i_f = int(np.searchsorted(t, t_f))
+    assert k[i_f - 1] < 0.95  # it had moved towards 0.85 while the sensor worked
+    after = k[i_f + 1:]
+    assert np.all(after == after[0]) and abs(after[0] - k[i_f - 1]) < 1e-3
+    assert np.all(np.isfinite(r["theta6_hat"][i_f:]))
+    assert np.ptp(r["theta6_hat"][i_f:]) > 0.0  # the leak estimate still runs

@@ -109,8 +109,8 @@ SCRATCH = Layout("estimator_scratch", [
     Field("phi1", 4, "SI", "regressor (7.77)"),
     Field("phi2", 3, "SI", "regressor (7.78) (+ theta8's)"),
     Field("phi3", 3, "SI", "regressor (7.79) (+ theta8's)"),
-    *[Field(f"work{i + 1}", rls_work_size(n), "-", f"RLS {i + 1} scratch")
-      for i, n in enumerate(SIZES)],
+    *[Field(f"work{i + 1}", rls_work_size(n) + n * n, "-", f"RLS {i + 1} scratch (+ a copy "
+            "of the active block of Gamma)") for i, n in enumerate(SIZES)],
 ])
 N_EP = PARAMS.size
 N_ES = STATE.size
@@ -192,9 +192,11 @@ def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
         th = np.zeros(m)
         th[:len(sel)] = theta0[list(sel)]  # theta8(0) = 0: the bench's flow gain
         STATE.view(es, blk + "theta")[:] = th
-        g = np.zeros(m * m)
-        g[:n * n] = np.diag(PARAMS.view(ep, blk + "gamma0")[:n]).ravel()  # n x n, row major
-        STATE.view(es, blk + "gamma")[:] = g
+        g = np.zeros((m, m))
+        g0 = PARAMS.view(ep, blk + "gamma0")
+        for j in range(m):  # diag(gamma0); theta8's entry too (held or unused when n < m)
+            g[j, j] = g0[j]
+        STATE.view(es, blk + "gamma")[:] = g.ravel()
 
 
 @njit(cache=True, error_model="numpy")
@@ -234,22 +236,39 @@ def init_state(ep, es, ew, y, lp):
 
 @njit(cache=True, error_model="numpy")
 def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update):
-    """RLS of an estimator whose blocks have capacity ``m``, with ``n`` <= m parameters
-    active (the first n; Gamma the first n x n entries, row major)."""
+    """RLS of an estimator whose blocks have capacity ``m`` (Gamma m x m, row major), with
+    the first ``n`` <= m parameters active: the leading n x n block of Gamma is updated
+    (through a copy in ``work``), the other parameters and their rows of Gamma are held."""
     theta = es[so:so + n]
-    gamma = es[so + m:so + m + n * n].reshape((n, n))
+    g = es[so + m:so + m + m * m].reshape((m, m))
     tdot = es[so + m + m * m:so + m + m * m + n]
     info = es[so + 2 * m + m * m:so + 2 * m + m * m + 2].view(np.int64)
     b = eo + 4
-    return rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
-                    ep[b:b + n], ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
-                    ep[b + 3 * m:b + 3 * m + n], update, work, tdot, info)
+    if n == m:
+        gamma = g
+    else:
+        gamma = work[m * m + m:m * m + m + n * n].reshape((n, n))
+        for i in range(n):
+            for j in range(n):
+                gamma[i, j] = g[i, j]
+    eps = rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
+                   ep[b:b + n], ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
+                   ep[b + 3 * m:b + 3 * m + n], update, work[:m * m + m], tdot, info)
+    if n < m:
+        for i in range(n):
+            for j in range(n):
+                g[i, j] = gamma[i, j]
+        for i in range(n, m):
+            es[so + m + m * m + i] = 0.0  # held parameters: rate 0
+    return eps
 
 
 @njit(cache=True, error_model="numpy")
-def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa):
+def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     """One estimator sample; writes the law's theta_hat ``th`` and rates ``dth``, and into
     ``kappa[0]`` the flow-gain factor estimate 1 - theta8 (1.0 when it is not estimated).
+    ``hold_flow`` > 0.5 holds theta8 (the velocity is the observer's, not a sensor's): its
+    term moves to the output, estimators 2 and 3 run with their two parameters.
 
     Returns 1.0 when the estimators updated (excitation gate open), else 0.0.
     """
@@ -278,21 +297,27 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa):
     phi1[1] = x2f
     phi1[2] = z[C_S, 0]
     phi1[3] = -1.0  # (-1)_f of a constant
-    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 20], EP1, ES1, 4, 4, phi1,
+    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 36], EP1, ES1, 4, 4, phi1,
                           z[C_FL, 0], dt, update)
     nf = int(ep[E_NFLOW])
+    y2 = z[C_Y2, 0]
+    y3 = z[C_Y3, 0]
+    if nf == 3 and hold_flow > 0.5:  # theta8 held: a known term of y2, y3
+        nf = 2
+        y2 -= es[ES2 + 2] * z[C_Q1, 0]
+        y3 -= es[ES3 + 2] * z[C_Q2, 0]
     phi2 = ew[W_PHI2:W_PHI2 + 3]
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
     phi2[2] = z[C_Q1, 0]  # +theta8 Q1 A1/V1 (FlowGainEstimate)
-    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 12], EP2, ES2, 3, nf, phi2,
-                          z[C_Y2, 0], dt, update_p)
+    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 21], EP2, ES2, 3, nf, phi2,
+                          y2, dt, update_p)
     phi3 = ew[W_PHI3:W_PHI3 + 3]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
     phi3[2] = z[C_Q2, 0]  # +theta8 Q2 A2/V2
-    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 12], EP3, ES3, 3, nf, phi3,
-                          z[C_Y3, 0], dt, update_p)
+    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 21], EP3, ES3, 3, nf, phi3,
+                          y3, dt, update_p)
     for i in range(4):
         th[i] = es[ES1 + i]
         dth[i] = es[ES1 + R_TDOT1 + i]
@@ -307,7 +332,7 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa):
     th[6] = es[ES3 + 1]
     dth[6] = es[ES3 + R_TDOT2 + 1]
     kappa[0] = 1.0
-    if nf == 3:  # theta8 of both chambers, information-weighted like theta5
+    if ep[E_NFLOW] == 3.0:  # theta8 of both chambers, information-weighted like theta5
         n3 = 3 + 1  # Gamma[2, 2] in a 3 x 3 row-major block
         kappa[0] = 1.0 - fuse_theta5(es[ES2 + 2], es[ES2 + R_GAMMA2 + 2 * n3],
                                      es[ES3 + 2], es[ES3 + R_GAMMA2 + 2 * n3])
