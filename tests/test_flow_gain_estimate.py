@@ -55,8 +55,8 @@ def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
     rms_on, k = _run(kappa, estimate=True)
     rms_oracle, _ = _run(kappa, estimate=False, oracle=True)
     # the estimate moves from 1 towards kappa by more than half the way (measured 0.892 for
-    # 0.85, 1.125 for 1.15: theta5 s x3f and theta8 (Q A/V)_f are nearly collinear on a sine,
-    # both go with the velocity, so part of the error stays with theta5)
+    # 0.85, 1.125 for 1.15; on the exact plant 1.028, from the unmodelled spool dynamics and
+    # valve leakage: docs/iarc.md)
     assert abs(k[-1] - kappa) < 0.5 * abs(1.0 - kappa)
     # and most of the tracking error goes (measured 0.209 -> 0.075, 0.134 -> 0.057 mm,
     # the oracle 0.032 mm)
@@ -121,3 +121,15 @@ def test_without_a_velocity_sensor_the_flow_gain_is_held():
     assert np.all(after == after[0]) and abs(after[0] - k[i_f - 1]) < 1e-3
     assert np.all(np.isfinite(r["theta6_hat"][i_f:]))
     assert np.ptp(r["theta6_hat"][i_f:]) > 0.0  # the leak estimate still runs
+
+
+def test_the_campaign_reports_kappa_hat():
+    """campaign.json carries the final flow-gain factor estimate per case and the decimated
+    series for the estimates figure; 1 exactly with the thesis's estimator."""
+    from hydraulic_ftc.analysis.campaign import CampaignOptions, run_case
+
+    for est, moves in (("robust", True), ("table_8_3", False)):
+        r = run_case(("nominal", "sine", CampaignOptions(estimator=est, duration_s=10.0)))
+        k = r["metrics"]["final_flow_gain_factor"]
+        assert (k != 1.0) == moves and 0.7 <= k <= 1.3
+        assert np.all((r["series"]["flow_gain_hat"] != 1.0)[-10:] == moves)

@@ -519,6 +519,7 @@ def case_metrics(res, scenario) -> dict:
         "max_abs_valve_command_test": float(np.max(np.abs(res["u_t"]))),
         "estimator_active_fraction": float(np.mean(res["estimator_active"])),
         "final_estimates": {THETA_NAMES[i]: float(est[-1, i]) for i in range(7)},
+        "final_flow_gain_factor": float(res["flow_gain_hat"][-1]),  # kappa_hat (1: not estimated)
         "final_truth": {THETA_NAMES[i]: float(moving_mean(truth[:, i], n_s)[-1])
                         for i in range(7)},
         "reconvergence": conv,
@@ -535,6 +536,7 @@ def _decimated(res, scenario) -> dict:
         out[f"theta{i + 1}_hat"] = res[f"theta{i + 1}_hat"][sl].copy()
         out[f"theta{i + 1}_true"] = truth[sl, i].copy()
         out[f"theta{i + 1}_true_mean"] = moving_mean(truth[:, i], n_s)[sl]
+    out["flow_gain_hat"] = res["flow_gain_hat"][sl].copy()  # 1 unless estimated
     from hydraulic_ftc.config import plant_params
     from hydraulic_ftc.physics import indices as ix
 

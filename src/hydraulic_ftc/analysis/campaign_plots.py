@@ -55,6 +55,12 @@ def plot_estimates(r: dict, path: Path) -> Path:
             label="reference (scaled)")
     ax.set_ylabel("estimator gate")
     ax.legend(loc="best", fontsize=8)
+    kap = s.get("flow_gain_hat")
+    if kap is not None and np.any(kap != 1.0):  # the flow-gain estimate (FlowGainEstimate)
+        tw = ax.twinx()
+        tw.plot(t, kap, color="C3", lw=1.0, label="flow-gain factor estimate")
+        tw.set_ylabel("flow-gain factor [-]", color="C3")
+        tw.legend(loc="lower right", fontsize=8)
     for ax in axes[6:]:
         ax.set_xlabel("time [s]")
     fig.suptitle(f"{r['scenario']} / {r['trajectory']}: estimated parameters")
