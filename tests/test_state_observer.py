@@ -35,10 +35,12 @@ def _bench(**sensors):
 
 
 def _run(bench, trajectory, mode="force_controller", scenario="nominal", duration=None,
-         observer=None):
+         observer=None, estimator=None):
     sc = load_scenario(scenario).model_copy(update={"load_mode": mode})
+    opts = (iarc_options(observer=observer) if estimator is None
+            else iarc_options(observer=observer, estimator=estimator))
     return hf.simulate(bench=bench, trajectory=trajectory, duration=duration, controller="iarc",
-                       scenario=sc, iarc=iarc_options(observer=observer))
+                       scenario=sc, iarc=opts)
 
 
 def _phase(t, s, f):
@@ -226,9 +228,7 @@ def test_law_on_estimate_reaches_the_figure(mode):
                          ("estimate", _bench(velocity_sensor=False), None),
                          ("estimate_no_fg", _bench(velocity_sensor=False), no_fg),
                          ("e21", _bench(velocity_from_position=True), None)):
-        sc = load_scenario("nominal").model_copy(update={"load_mode": mode})
-        r = hf.simulate(bench=b, trajectory="sine", duration=12.0, controller="iarc",
-                        scenario=sc, iarc=iarc_options(estimator=est) if est else iarc_options())
+        r = _run(b, "sine", mode, duration=12.0, estimator=est)
         e[name] = float(np.sqrt(np.mean((r["x_ref"] - r["x"]) ** 2)))
         x[name] = r["x"]
     assert e["estimate"] <= 1.5 * e["sensor_no_fg"]

@@ -214,7 +214,7 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     active = 0.0
     if cp[P_EST_ON] > 0.5:
         active = est.step(ep, es, ew, ye, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3],
-                          cs[S_KAPPA:S_KAPPA + 1], os[obs.Q_OUT + 4])
+                          cs[S_KAPPA:S_KAPPA + 1], os[obs.Q_FROM_EST])
     else:
         for i in range(7):
             dth[i] = 0.0

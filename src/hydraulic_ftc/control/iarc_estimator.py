@@ -55,8 +55,9 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import valve_flows
 
 ORDER = 3  # (7.73)
-N_CH = 11  # filter-bank channels
+N_CH = 11  # filter-bank channels; the last two only when the flow gain is estimated
 C_FL, C_X2, C_S, C_Y2, C_X3, C_A1V1, C_Y3, C_X4, C_A2V2, C_Q1, C_Q2 = range(N_CH)
+N_CH_THESIS = C_Q1  # channels of (7.70)-(7.79)
 SIZES = (4, 3, 3)  # capacities; estimators 2 and 3 run with 2 unless the flow gain is on
 THETA_SEL = ((0, 1, 2, 3), (4, 5), (4, 6))  # which theta each estimator holds (+ theta8)
 
@@ -286,7 +287,9 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     z = es[S_Z:S_Z + N_CH * ORDER].reshape((N_CH, ORDER))
     ad = ep[E_AD:E_AD + ORDER * ORDER].reshape((ORDER, ORDER))
     bd = ep[E_BD:E_BD + ORDER]
-    svf_bank_step(ad, bd, z, raw)
+    nf = int(ep[E_NFLOW])
+    n_ch = N_CH if nf == 3 else N_CH_THESIS  # theta8's regressors only when estimated
+    svf_bank_step(ad, bd, z[:n_ch], raw[:n_ch])
     x2f, ax2f = z[C_X2, 0], z[C_X2, 1]
     update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE]
     # estimators 2 and 3 (continuity equations): their leakage regressor A/V never vanishes,
@@ -299,7 +302,6 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     phi1[3] = -1.0  # (-1)_f of a constant
     eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 36], EP1, ES1, 4, 4, phi1,
                           z[C_FL, 0], dt, update)
-    nf = int(ep[E_NFLOW])
     y2 = z[C_Y2, 0]
     y3 = z[C_Y3, 0]
     if nf == 3 and hold_flow > 0.5:  # theta8 held: a known term of y2, y3

@@ -120,6 +120,7 @@ Q_OUT = STATE.offset("out")
 OUT_NAMES = (("x_hat", "m"), ("v_hat", "m/s"), ("d_hat", "N"), ("v_residual", "m/s"),
              ("velocity_from_estimate", "-"), ("velocity_sensor_failed", "-"))
 N_OUT = len(OUT_NAMES)
+Q_FROM_EST = Q_OUT + 4  # "velocity_from_estimate": 1 while the law runs on the estimate
 
 
 # ---------------------------------------------------------------------------------------------
@@ -320,7 +321,7 @@ def step(op, os, y, lp, f_load_ni, mass, ym, ye):
                 # moves: a frozen or dead sensor does (model-free, so no false alarm when the
                 # model is off in a fast transient)
                 if stale:  # a repeated sample repeats v_meas too: not a frozen sensor
-                    use_est = os[Q_OUT + 4] > 0.5  # keep the last sample's choice
+                    use_est = os[Q_FROM_EST] > 0.5  # keep the last sample's choice
                 elif abs(zv) > op[O_THR] and (v_m == os[Q_VPREV] or v_m == 0.0):
                     os[Q_SUS] += 1.0
                     use_est = True  # a suspect sample: the estimate at once
@@ -357,7 +358,7 @@ def step(op, os, y, lp, f_load_ni, mass, ym, ye):
     os[Q_OUT + 1] = zv
     os[Q_OUT + 2] = zd
     os[Q_OUT + 3] = resid
-    os[Q_OUT + 4] = 1.0 if use_est else 0.0
+    os[Q_FROM_EST] = 1.0 if use_est else 0.0
     os[Q_OUT + 5] = os[Q_FAILED]
     os[Q_K] += 1.0
     return 1.0 if use_est else 0.0
