@@ -22,13 +22,18 @@ from hydraulic_ftc.errors import ConfigError
 
 
 @functools.lru_cache(maxsize=None)
-def _run(kappa: float, estimate: bool, oracle: bool = False, seed: int = 11):
-    """nominal, sine, 10 s, emulated load, noise; the plant's flow gain kappa x the bench's."""
+def _run(kappa: float, estimate: bool, oracle: bool = False, seed: int = 11,
+         start_factor: float | None = None):
+    """nominal, sine, 10 s, emulated load, noise; the plant's flow gain kappa x the bench's.
+    ``start_factor`` None: the preset's (FlowGainEstimate.start_factor)."""
     b0 = hf.load_bench()
     plant = apply_mismatch(b0, {"test_valve_flow_gain_factor": kappa})
     est = estimator_preset("robust")
     if not estimate:
         est = est.model_copy(update={"flow_gain": None})
+    elif start_factor is not None:
+        fg = est.flow_gain.model_copy(update={"start_factor": start_factor})
+        est = est.model_copy(update={"flow_gain": fg})
     sc = load_scenario("nominal").model_copy(update={"seed": seed,
                                                      "load_mode": "force_controller"})
     r = hf.simulate(trajectory="sine", duration=10.0, controller="iarc", scenario=sc,
@@ -54,12 +59,12 @@ def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
     rms_off, _ = _run(kappa, estimate=False)
     rms_on, k = _run(kappa, estimate=True)
     rms_oracle, _ = _run(kappa, estimate=False, oracle=True)
-    # the estimate moves from 1 towards kappa by more than half the way (measured 0.892 for
-    # 0.85, 1.125 for 1.15; on the exact plant 1.028, from the unmodelled spool dynamics and
+    # the estimate moves from 1 towards kappa by more than half the way (measured 0.889 for
+    # 0.85, 1.134 for 1.15; on the exact plant 1.037, from the unmodelled spool dynamics and
     # valve leakage: docs/iarc.md)
     assert abs(k[-1] - kappa) < 0.5 * abs(1.0 - kappa)
-    # and most of the tracking error goes (measured 0.209 -> 0.075, 0.134 -> 0.057 mm,
-    # the oracle 0.032 mm)
+    # and most of the tracking error goes (measured 0.207 -> 0.054, 0.135 -> 0.043 mm,
+    # the oracle 0.033 mm)
     assert rms_on < 0.5 * rms_off
     assert rms_on < 3.0 * rms_oracle
 
@@ -67,8 +72,8 @@ def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
 def test_on_the_exact_plant_the_estimate_costs_little():
     rms_off, _ = _run(1.0, estimate=False)
     rms_on, k = _run(1.0, estimate=True)
-    assert abs(k[-1] - 1.0) < 0.05  # measured 1.028
-    assert rms_on < 1.2 * rms_off  # measured 0.0298 vs 0.0320 mm
+    assert abs(k[-1] - 1.0) < 0.05  # measured 1.037
+    assert rms_on < 1.2 * rms_off  # measured 0.0299 vs 0.0328 mm
 
 
 def test_the_law_divides_the_valve_flow_by_kappa():
@@ -95,6 +100,8 @@ def test_bad_flow_gain_settings_name_the_field():
         FlowGainEstimate(gamma0=[1.0, 1.0], theta_dot_max=1.0, factor_min=1.2)
     with pytest.raises(ValueError, match="gamma0"):
         FlowGainEstimate(gamma0=[1.0], theta_dot_max=1.0)
+    with pytest.raises(ValueError, match="start_factor"):
+        FlowGainEstimate(gamma0=[1.0, 1.0], theta_dot_max=1.0, start_factor=0.5)
     base = estimator_preset("robust").model_dump()
     base["flow_gain"]["factor_max"] = 0.9
     from hydraulic_ftc.config.estimator import EstimatorSettings
@@ -102,6 +109,68 @@ def test_bad_flow_gain_settings_name_the_field():
 
     with pytest.raises(ConfigError, match="factor_max"):
         validate_dict(EstimatorSettings, base, source="test")
+
+
+def test_theta8_gain_decays_like_least_squares():
+    """iarc_estimator.g8_decay is one step of the least-squares gain update (7.89)
+    without forgetting for theta8's diagonal entry, dg/dt = -g^2 phi8^2 / (1 + nu phi' Gamma
+    phi), held at its floor gamma0 once it gets there. Reference: scipy solve_ivp of the same
+    ODE; the regressors are of the size of the nominal sine (s x3f ~ 2e5 N/s, A1/V1 = 1.8 1/m,
+    Q1 A1/V1 ~ 7e-4 m2/s), the gains the `robust` preset's."""
+    from scipy.integrate import solve_ivp
+
+    from hydraulic_ftc.control.iarc_estimator import g8_decay
+
+    nu, dt = 0.010, 1e-3
+    phi = np.array([2.0e5, 1.8, 7.0e-4])
+    g11, g22, floor = 4.84e-11, 10.35, 5.4e6
+    g_start = 100.0 * floor
+
+    def rhs(_t, y):
+        q = g11 * phi[0] ** 2 + g22 * phi[1] ** 2 + y[0] * phi[2] ** 2
+        return [-y[0] ** 2 * phi[2] ** 2 / (1.0 + nu * q)]
+
+    t_end = 2.0
+    n = int(round(t_end / dt))
+    ref = solve_ivp(rhs, (0.0, t_end), [g_start], rtol=1e-10, atol=1e-3,
+                    t_eval=dt * np.arange(1, n + 1)).y[0]
+    g, out = g_start, np.empty(n)
+    for k in range(n):
+        g = g8_decay(g, floor, np.diag([g11, g22, g]).ravel(), phi, nu, dt)
+        out[k] = g
+    above = ref > 1.05 * floor
+    assert above[:100].all() and not above[-100:].any()  # it reaches the floor within 2 s
+    # the information-form step (exact for q held over a sample) against the ODE: within
+    # 2 % while it decays (q, taken at the start of each 1 ms sample, moves with g; measured
+    # 1.2 % at most, in the first 20 ms)
+    np.testing.assert_allclose(out[above], ref[above], rtol=0.02)
+    assert np.all(out[~above] <= 1.05 * floor) and out[-1] == floor  # held at gamma0
+    assert np.all(np.diff(out) <= 0.0)
+    # at or below the floor it is the floor: the constant-gain estimator of start_factor 1
+    assert g8_decay(floor, floor, np.diag([g11, g22, floor]).ravel(), phi, nu, dt) == floor
+
+
+def test_a_large_start_gain_learns_the_flow_gain_sooner():
+    """FlowGainEstimate.start_factor (issue 10, Monte Carlo tail): theta8 starts at
+    start_factor x gamma0 and slows to gamma0 by the least-squares update. On a plant at
+    0.85 x the flow gain the first seconds, while the estimate is still far, carry most of
+    the error of a 10 s run (measured by window, start_factor 1: 0-1 s 0.052, 1-2 s 0.190,
+    5-10 s 0.043 mm). Compared with the same estimator at start_factor 1."""
+    sf = estimator_preset("robust").flow_gain.start_factor
+    assert sf > 1.0
+    for kappa in (0.85, 1.15):
+        rms_slow, k_slow = _run(kappa, estimate=True, start_factor=1.0)
+        rms_fast, k_fast = _run(kappa, estimate=True)
+        # kappa_hat after 2 s nearer kappa (measured 0.936 -> 0.915 at 0.85, 1.048 -> 1.095
+        # at 1.15)
+        assert abs(k_fast[1999] - kappa) < abs(k_slow[1999] - kappa) - 0.01
+        assert rms_fast < 0.85 * rms_slow  # measured 0.0758 -> 0.0539, 0.0563 -> 0.0430 mm
+        # the gain has decayed to gamma0 by the end: the same kappa_hat within 0.01
+        # (measured 0.889 / 0.889, 1.126 / 1.134)
+        assert abs(k_fast[-1] - k_slow[-1]) < 0.01
+    rms_slow, _ = _run(1.0, estimate=True, start_factor=1.0)
+    rms_fast, _ = _run(1.0, estimate=True)
+    assert rms_fast < 1.05 * rms_slow  # on the exact plant: measured 0.0296 -> 0.0299 mm
 
 
 def test_without_a_velocity_sensor_the_flow_gain_is_held():

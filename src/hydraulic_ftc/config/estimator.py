@@ -125,6 +125,10 @@ class FlowGainEstimate(_Strict):
                               description="projection: κ̂ ≥ this [-]")
     factor_max: float = Field(default=1.3, gt=1, allow_inf_nan=False,
                               description="projection: κ̂ ≤ this [-]")
+    start_factor: float = Field(
+        default=1.0, ge=1, le=1e4, allow_inf_nan=False,
+        description="θ8's Γ starts at start_factor × gamma0 and decays by the least-squares "
+                    "update (7.89) to gamma0 as information accumulates [-]; 1: constant gain")
 
 
 class EstimatorSettings(_Strict):

@@ -96,6 +96,8 @@ PARAMS = Layout("estimator_params", [
           "1's velocity channels (1 = none)"),
     Field("n_flow", 1, "count", "parameters of estimators 2 and 3: 2 (the thesis) or 3 (with "
           "theta8 = 1 - flow-gain factor, config.estimator.FlowGainEstimate)"),
+    Field("g8_start", 2, "s/m4", "theta8's Gamma entry of estimators 2 and 3 at the start "
+          "(FlowGainEstimate.start_factor x gamma0); it decays to gamma0 (_g8_decay)"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
@@ -104,14 +106,15 @@ STATE = Layout("estimator_state", [
     *[Field(f"rls{i + 1}", _rls_state(n).size, "-", f"estimator {i + 1}", sub=_rls_state(n))
       for i, n in enumerate(SIZES)],
     Field("lag", 2, "SI", "velocity and S(x2) through the pressure lag [m/s, -]"),
+    Field("g8", 2, "s/m4", "theta8's Gamma entry (its reset value) of estimators 2 and 3"),
 ])
 SCRATCH = Layout("estimator_scratch", [
     Field("raw", N_CH, "SI", "raw channel values (7.70)-(7.72)"),
     Field("phi1", 4, "SI", "regressor (7.77)"),
     Field("phi2", 3, "SI", "regressor (7.78) (+ theta8's)"),
     Field("phi3", 3, "SI", "regressor (7.79) (+ theta8's)"),
-    *[Field(f"work{i + 1}", rls_work_size(n) + n * n, "-", f"RLS {i + 1} scratch (+ a copy "
-            "of the active block of Gamma)") for i, n in enumerate(SIZES)],
+    *[Field(f"work{i + 1}", rls_work_size(n) + n * n + n, "-", f"RLS {i + 1} scratch (+ a "
+            "copy of the active block of Gamma and of Gamma(0))") for i, n in enumerate(SIZES)],
 ])
 N_EP = PARAMS.size
 N_ES = STATE.size
@@ -133,6 +136,7 @@ W_PHI1 = SCRATCH.offset("phi1")
 W_PHI2 = SCRATCH.offset("phi2")
 W_PHI3 = SCRATCH.offset("phi3")
 W_WORK1, W_WORK2, W_WORK3 = (SCRATCH.offset(f"work{i}") for i in (1, 2, 3))
+N_WORK1, N_WORK2 = (SCRATCH.field(f"work{i}").size for i in (1, 2))
 # inside an RLS state block of n parameters: theta, gamma, theta_dot, info
 R_GAMMA1 = 4  # n = 4
 R_TDOT1 = 4 + 16
@@ -142,6 +146,9 @@ R_TDOT2 = 3 + 9
 R_INFO2 = 3 + 9 + 3
 assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(3).offset("info") == R_INFO2
 E_NFLOW = PARAMS.offset("n_flow")
+E_G8 = PARAMS.offset("g8_start")
+R_G0 = _rls_params(3).offset("gamma0")  # Gamma(0) inside an RLS parameter block
+S_G8 = STATE.offset("g8")
 
 
 def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
@@ -181,6 +188,7 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
             PARAMS.view(ep, blk + "theta_min")[2] = 0.0 if fg is None else 1.0 - fg.factor_max
             PARAMS.view(ep, blk + "theta_max")[2] = 0.0 if fg is None else 1.0 - fg.factor_min
             PARAMS.view(ep, blk + "theta_dot_max")[2] = 1.0 if fg is None else fg.theta_dot_max
+            ep[E_G8 + i - 1] = g if fg is None else g * fg.start_factor
     return ep
 
 
@@ -197,6 +205,8 @@ def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
         g0 = PARAMS.view(ep, blk + "gamma0")
         for j in range(m):  # diag(gamma0); theta8's entry too (held or unused when n < m)
             g[j, j] = g0[j]
+        if i > 0:  # theta8 starts from its start value (FlowGainEstimate.start_factor)
+            g[2, 2] = es[S_G8 + i - 1] = ep[E_G8 + i - 1]
         STATE.view(es, blk + "gamma")[:] = g.ravel()
 
 
@@ -236,10 +246,34 @@ def init_state(ep, es, ew, y, lp):
 
 
 @njit(cache=True, error_model="numpy")
-def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update):
+def g8_decay(g8, floor, gamma, phi, nu, dt):
+    """One sample of theta8's adaptation gain: the least-squares decay (7.89) without
+    forgetting of its diagonal entry, d g/dt = -g^2 phi8^2 / (1 + nu phi' Gamma phi), down to
+    ``floor`` (gamma0, the constant-gain rate of the preset). Stepped in information form,
+    d(1/g)/dt = phi8^2 / (1 + nu q), exact over a sample for constant q and never below 0. ``gamma`` is the estimator's
+    3 x 3 Gamma (row major) with theta8's entry equal to ``g8``.
+
+    Why: estimators 2 and 3 run at Gamma = Gamma(0) (the reset (7.90) fires every sample,
+    see the presets), so a slow theta8 (needed against leak confusion) is slow from the start
+    too. Starting from start_factor x gamma0 lets theta8 learn the flow gain while it knows
+    nothing, then slows to gamma0 as information accumulates (FlowGainEstimate.start_factor).
+    """
+    if g8 <= floor:
+        return floor
+    q = 0.0
+    for i in range(3):
+        for j in range(3):
+            q += phi[i] * gamma[3 * i + j] * phi[j]
+    g8 = 1.0 / (1.0 / g8 + phi[2] * phi[2] * dt / (1.0 + nu * q))  # information form
+    return floor if g8 < floor else g8
+
+
+@njit(cache=True, error_model="numpy")
+def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update, g8):
     """RLS of an estimator whose blocks have capacity ``m`` (Gamma m x m, row major), with
     the first ``n`` <= m parameters active: the leading n x n block of Gamma is updated
-    (through a copy in ``work``), the other parameters and their rows of Gamma are held."""
+    (through a copy in ``work``), the other parameters and their rows of Gamma are held.
+    ``g8`` > 0 replaces the third entry of Gamma(0), the reset value (7.90), when n = 3."""
     theta = es[so:so + n]
     g = es[so + m:so + m + m * m].reshape((m, m))
     tdot = es[so + m + m * m:so + m + m * m + n]
@@ -252,8 +286,14 @@ def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update):
         for i in range(n):
             for j in range(n):
                 gamma[i, j] = g[i, j]
+    g0 = ep[b:b + n]
+    if g8 > 0.0 and n == 3:
+        g0 = work[m * m + m + n * n:m * m + m + n * n + n]
+        for i in range(n):
+            g0[i] = ep[b + i]
+        g0[2] = g8
     eps = rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
-                   ep[b:b + n], ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
+                   g0, ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
                    ep[b + 3 * m:b + 3 * m + n], update, work[:m * m + m], tdot, info)
     if n < m:
         for i in range(n):
@@ -300,11 +340,14 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     phi1[1] = x2f
     phi1[2] = z[C_S, 0]
     phi1[3] = -1.0  # (-1)_f of a constant
-    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + 36], EP1, ES1, 4, 4, phi1,
-                          z[C_FL, 0], dt, update)
+    eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + N_WORK1], EP1, ES1, 4, 4, phi1,
+                          z[C_FL, 0], dt, update, 0.0)
     y2 = z[C_Y2, 0]
     y3 = z[C_Y3, 0]
-    if nf == 3 and hold_flow > 0.5:  # theta8 held: a known term of y2, y3
+    # theta8 held: without a velocity sensor (hold_flow), and while the rod stands still,
+    # where its regressor (Q A/V)_f is a constant like the leak's A/V and the two cannot be
+    # told apart (the leak is what estimators 2 and 3 must take up at rest)
+    if nf == 3 and (hold_flow > 0.5 or abs(x2f) < ep[E_VGATE]):  # a known term of y2, y3
         nf = 2
         y2 -= es[ES2 + 2] * z[C_Q1, 0]
         y3 -= es[ES3 + 2] * z[C_Q2, 0]
@@ -312,14 +355,22 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     phi2[0] = z[C_X3, 1]  # s x3f  (7.78)
     phi2[1] = z[C_A1V1, 0]  # +theta6 A1/V1, from (7.2)
     phi2[2] = z[C_Q1, 0]  # +theta8 Q1 A1/V1 (FlowGainEstimate)
-    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + 21], EP2, ES2, 3, nf, phi2,
-                          y2, dt, update_p)
     phi3 = ew[W_PHI3:W_PHI3 + 3]
     phi3[0] = z[C_X4, 1]  # s x4f  (7.79)
     phi3[1] = -z[C_A2V2, 0]  # -theta7 A2/V2, from (7.3)
     phi3[2] = z[C_Q2, 0]  # +theta8 Q2 A2/V2
-    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + 21], EP3, ES3, 3, nf, phi3,
-                          y3, dt, update_p)
+    g8_2 = g8_3 = 0.0  # theta8's reset value: only when it is estimated
+    if nf == 3:
+        if update_p:
+            es[S_G8] = g8_decay(es[S_G8], ep[EP2 + R_G0 + 2],
+                                es[ES2 + R_GAMMA2:ES2 + R_TDOT2], phi2, ep[EP2], dt)
+            es[S_G8 + 1] = g8_decay(es[S_G8 + 1], ep[EP3 + R_G0 + 2],
+                                    es[ES3 + R_GAMMA2:ES3 + R_TDOT2], phi3, ep[EP3], dt)
+        g8_2, g8_3 = es[S_G8], es[S_G8 + 1]
+    eps_out[1] = _run_rls(ep, es, ew[W_WORK2:W_WORK2 + N_WORK2], EP2, ES2, 3, nf, phi2,
+                          y2, dt, update_p, g8_2)
+    eps_out[2] = _run_rls(ep, es, ew[W_WORK3:W_WORK3 + N_WORK2], EP3, ES3, 3, nf, phi3,
+                          y3, dt, update_p, g8_3)
     for i in range(4):
         th[i] = es[ES1 + i]
         dth[i] = es[ES1 + R_TDOT1 + i]
