@@ -10,8 +10,8 @@ leakage. Per chamber, the continuity equation (7.2) / (7.3) with the plant's flo
 on the estimator's own channels (control.iarc_estimator._signals: the measured signals, the
 valve flows at the measured pressures with the previous command) through its state-variable
 filter bank (estimation.filters.butter_svf at the default estimator's cut-off,
-svf_bank_step), samples after 3 s. Prints beta, the leak and kappa_hat per chamber. A prototype of the measurement,
-not of the on-line estimator (which is not built).
+svf_bank_step), samples after 3 s. Prints beta, the leak and kappa_hat per chamber. An
+offline check of identifiability; the on-line estimate is config.estimator.FlowGainEstimate.
 
     PYTHONPATH=src python bench/flow_gain_identifiability.py
 
@@ -95,7 +95,7 @@ def main() -> None:
                 f"chamber {r['chamber']}: beta {r['beta_bar']:.0f} bar, leak "
                 f"{r['leak_l_min']:.2f} L/min, kappa_hat {r['kappa_hat']:.3f}" for r in rows))
     merge_results("flow_gain_identifiability", {
-        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "machine": machine(), "how": __doc__.split("\n\n    PYTHONPATH")[0], "fits": res})
 
 

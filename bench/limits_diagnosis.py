@@ -5,12 +5,14 @@
    the nominal bench (what the campaign and ``hftc robustness`` do) without and with the
    flow-gain estimate (the default estimator ``robust`` with / without its ``[flow_gain]``),
    against the controller built from the plant's own bench without the estimate (an
-   *oracle*: what a perfect flow-gain estimate would give). Cases nominal and leakage, sine, 10 s (the study's length),
-   emulated load, noise seeds 11-13 (not the campaign's or the tuning's seeds).
+   *oracle*: what a perfect flow-gain estimate would give). Cases nominal and leakage,
+   sine, 10 s (the study's length), emulated load, noise seeds 11-13 (not the campaign's or
+   the tuning's seeds).
 2. **Mass re-convergence** (<= 5 s after the mass step): ``mass_step`` sine, seeds 2-5,
    emulated load, with all sensor noise, with one noise source switched off in the
    plant's bench (velocity, test-cylinder pressures, position; the controller's bench
-   unchanged) and with no noise at all; the pulse with all noise and with none. The re-convergence times are the campaign's own metric
+   unchanged) and with no noise at all; the pulse with all noise and with none. The
+   re-convergence times are the campaign's own metric
    (analysis.campaign.reconvergence: within 5 % of the change and staying there 2 s); the
    spread of theta1_hat over 20-35 s (the heavy mass) is its standard deviation around the
    truth.
@@ -116,11 +118,13 @@ def main() -> None:
                   f"{d['oracle']:.3f} mm |")
     mass_out = {}
     for (lab, seed, traj), times, bias, std in mass:
-        e = mass_out.setdefault(f"{traj}, {lab}", {"reconvergence_s": {}, "bias_kg": [], "std_kg": []})
+        e = mass_out.setdefault(f"{traj}, {lab}",
+                                {"reconvergence_s": {}, "bias_kg": [], "std_kg": []})
         e["reconvergence_s"][str(seed)] = times
         e["bias_kg"].append(bias)
         e["std_kg"].append(std)
-    print("\n| trajectory, noise | re-convergence up / down [s], seeds 2-5 | theta1 bias [kg] | std [kg] |")
+    print("\n| trajectory, noise | re-convergence up / down [s], seeds 2-5 "
+          "| theta1 bias [kg] | std [kg] |")
     print("|---|---|---|---|")
     for lab, e in mass_out.items():
         times = "; ".join("/".join("-" if x is None else f"{x:.1f}" for x in v)
@@ -131,7 +135,7 @@ def main() -> None:
         e["cases"] = len(flat)
         print(f"| {lab} | {times} | {np.mean(e['bias_kg']):+.0f} | {np.mean(e['std_kg']):.0f} |")
     merge_results("limits_diagnosis", {
-        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "machine": machine(),
         "wall_s": time.time() - t0,
         "how": __doc__.split("\n\n    PYTHONPATH")[0],

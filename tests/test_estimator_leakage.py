@@ -8,7 +8,9 @@ estimator's parametrisation (7.75)-(7.76), (7.78)-(7.79):
 With the rod at rest (x2 = 0) and steady pressures (p1' = p2' = 0) they give D21n = Q1 and
 D22n = -Q2: the valve flows that hold the pressures are the leak, and the leakage regressors
 A1/V1, A2/V2 do not vanish, so theta6 and theta7 are identifiable without motion. Q1, Q2 are
-the valve orifice flows (5.16)-(5.20) at the held opening.
+the valve orifice flows (5.16)-(5.20) at the held opening plus, with the default
+``valve_leakage_model``, the valve's own laminar leakage (C.2.1): the estimator's valve model
+is then the plant's (physics.rig.chamber_flows).
 
 The thesis gates all three estimators on motion (ch. 11.3.1: "anti-wind up ... prevents it from
 updating parameters when the velocity and/or acceleration are equal to zero"); on the pulse,
@@ -31,7 +33,7 @@ from hydraulic_ftc.control import iarc_estimator as est
 from hydraulic_ftc.control.iarc import law_params
 from hydraulic_ftc.control.settings import iarc_options
 from hydraulic_ftc.physics import indices as ix
-from hydraulic_ftc.physics.rig import valve_flows
+from hydraulic_ftc.physics.rig import valve_flows, valve_leakage
 
 DT = 1e-3
 L_MIN = 1e-3 / 60.0
@@ -60,6 +62,9 @@ def _hold_at_rest(settings, seconds=2.0, u=-0.02, p1=80e5, p2=100e5, ps=180e5, p
         gate.append(est.step(ep, es, ew, y, u, lp, DT, th, dth, eps, np.ones(1), 0.0))
         hist.append(th.copy())
     q1, q2 = valve_flows(u, p1, p2, ps, pt, p[ix.KQ_T], p[ix.DP_TR])
+    assert s.valve_leakage_model  # the default: the valve's own leakage is in its model
+    q1 += valve_leakage(p[ix.KLEAK_T], p1, ps, pt)
+    q2 += valve_leakage(p[ix.KLEAK_T], p2, ps, pt)
     return np.array(hist), q1, -q2, theta0, np.array(gate)
 
 

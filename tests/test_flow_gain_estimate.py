@@ -21,7 +21,7 @@ from hydraulic_ftc.control.settings import iarc_options
 from hydraulic_ftc.errors import ConfigError
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _run(kappa: float, estimate: bool, oracle: bool = False, seed: int = 11,
          start_factor: float | None = None):
     """nominal, sine, 10 s, emulated load, noise; the plant's flow gain kappa x the bench's.
@@ -59,11 +59,11 @@ def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
     rms_off, _ = _run(kappa, estimate=False)
     rms_on, k = _run(kappa, estimate=True)
     rms_oracle, _ = _run(kappa, estimate=False, oracle=True)
-    # the estimate moves from 1 towards kappa by more than half the way (measured 0.889 for
-    # 0.85, 1.134 for 1.15; on the exact plant 1.037, from the unmodelled spool dynamics and
-    # valve leakage: docs/iarc.md)
+    # the estimate moves from 1 towards kappa by more than half the way (measured 0.879 for
+    # 0.85, 1.133 for 1.15; on the exact plant 1.025, from the unmodelled spool dynamics:
+    # docs/iarc.md)
     assert abs(k[-1] - kappa) < 0.5 * abs(1.0 - kappa)
-    # and most of the tracking error goes (measured 0.207 -> 0.054, 0.135 -> 0.043 mm,
+    # and most of the tracking error goes (measured 0.208 -> 0.051, 0.144 -> 0.045 mm,
     # the oracle 0.033 mm)
     assert rms_on < 0.5 * rms_off
     assert rms_on < 3.0 * rms_oracle
@@ -72,8 +72,8 @@ def test_a_wrong_flow_gain_is_estimated_and_most_of_its_error_removed(kappa):
 def test_on_the_exact_plant_the_estimate_costs_little():
     rms_off, _ = _run(1.0, estimate=False)
     rms_on, k = _run(1.0, estimate=True)
-    assert abs(k[-1] - 1.0) < 0.05  # measured 1.037
-    assert rms_on < 1.2 * rms_off  # measured 0.0299 vs 0.0328 mm
+    assert abs(k[-1] - 1.0) < 0.05  # measured 1.025
+    assert rms_on < 1.2 * rms_off  # measured 0.0325 vs 0.0329 mm
 
 
 def test_the_law_divides_the_valve_flow_by_kappa():
@@ -154,23 +154,24 @@ def test_a_large_start_gain_learns_the_flow_gain_sooner():
     """FlowGainEstimate.start_factor (issue 10, Monte Carlo tail): theta8 starts at
     start_factor x gamma0 and slows to gamma0 by the least-squares update. On a plant at
     0.85 x the flow gain the first seconds, while the estimate is still far, carry most of
-    the error of a 10 s run (measured by window, start_factor 1: 0-1 s 0.052, 1-2 s 0.190,
-    5-10 s 0.043 mm). Compared with the same estimator at start_factor 1."""
+    the error of a 10 s run (measured by window, start_factor 1, before the valve-leakage
+    model: 0-1 s 0.052, 1-2 s 0.190, 5-10 s 0.043 mm). Compared with the same estimator at
+    start_factor 1."""
     sf = estimator_preset("robust").flow_gain.start_factor
     assert sf > 1.0
     for kappa in (0.85, 1.15):
         rms_slow, k_slow = _run(kappa, estimate=True, start_factor=1.0)
         rms_fast, k_fast = _run(kappa, estimate=True)
-        # kappa_hat after 2 s nearer kappa (measured 0.936 -> 0.915 at 0.85, 1.048 -> 1.095
+        # kappa_hat after 2 s nearer kappa (measured 0.932 -> 0.909 at 0.85, 1.051 -> 1.100
         # at 1.15)
         assert abs(k_fast[1999] - kappa) < abs(k_slow[1999] - kappa) - 0.01
-        assert rms_fast < 0.85 * rms_slow  # measured 0.0758 -> 0.0539, 0.0563 -> 0.0430 mm
+        assert rms_fast < 0.85 * rms_slow  # measured 0.0735 -> 0.0507, 0.0594 -> 0.0445 mm
         # the gain has decayed to gamma0 by the end: the same kappa_hat within 0.01
-        # (measured 0.889 / 0.889, 1.126 / 1.134)
+        # (measured 0.879 / 0.879, 1.126 / 1.133)
         assert abs(k_fast[-1] - k_slow[-1]) < 0.01
     rms_slow, _ = _run(1.0, estimate=True, start_factor=1.0)
     rms_fast, _ = _run(1.0, estimate=True)
-    assert rms_fast < 1.05 * rms_slow  # on the exact plant: measured 0.0296 -> 0.0299 mm
+    assert rms_fast < 1.05 * rms_slow  # on the exact plant: measured 0.0330 -> 0.0325 mm
 
 
 def test_without_a_velocity_sensor_the_flow_gain_is_held():

@@ -217,9 +217,11 @@ def test_law_on_estimate_reaches_the_figure(mode):
 
     Like for like: the flow-gain estimate of the default estimator (issue 10,
     config.estimator.FlowGainEstimate) needs the velocity sensor and is held without one, so
-    the with-sensor figure the ratio is taken against is the same estimator without it. The
-    flow-gain estimate improves the with-sensor loop on its own (measured 12 s,
-    force_controller: 0.0337 -> 0.0312 mm, the no-sensor loop 0.0504 mm either way)."""
+    the with-sensor figure the ratio is taken against is the same estimator without it. On
+    this exact plant the flow-gain estimate costs the with-sensor loop little (measured 12 s,
+    with the valve-leakage model of the default: 0.0337 -> 0.0351 mm force_controller,
+    0.0398 -> 0.0409 mm ideal; before that model it gained, 0.0337 -> 0.0312 mm); it is there
+    for plants whose valve differs (tests/test_flow_gain_estimate.py)."""
     from hydraulic_ftc.config.presets import estimator_preset
 
     no_fg = estimator_preset("robust").model_copy(update={"flow_gain": None})
@@ -235,7 +237,7 @@ def test_law_on_estimate_reaches_the_figure(mode):
     assert e["estimate"] < e["e21"]  # and better than the thesis's E.2.1 path
     # without a velocity sensor theta8 is held from the start: the same run bit for bit
     assert np.array_equal(x["estimate"], x["estimate_no_fg"])
-    assert e["sensor"] < e["sensor_no_fg"]
+    assert e["sensor"] < 1.1 * e["sensor_no_fg"]
 
 
 def test_with_sensor_the_observer_changes_nothing():
@@ -385,7 +387,7 @@ def test_rig_runs_without_velocity_sensor(tmp_path):
     import json
     import shutil
 
-    for attempt in range(2):
+    for _attempt in range(2):
         shutil.rmtree(out, ignore_errors=True)
         p = subprocess.run([sys.executable, "-c", "from hydraulic_ftc.cli import app; app()",
                             "rig", "run", "--bench", str(bench), "--duration", "6", "--record",

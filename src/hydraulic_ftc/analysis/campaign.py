@@ -187,13 +187,17 @@ def compare_iarc_options(key: str, opt: CampaignOptions, raw_reference: bool = F
         o = _from_names(gains="table_9_2", ranges="table_9_1", estimator=None,
                         force_controller=opt.force_controller,
                         input_filter_hz=opt.input_filter_hz)
+        # the thesis's law and estimator: the valve's own leakage left out (docs/iarc.md)
+        o = dataclasses.replace(o, settings=o.settings.model_copy(
+            update={"valve_leakage_model": False}))
         gains, ranges = "table_9_2", "table_9_1"
     else:
         o = iarc_options(opt)
         gains, ranges = opt.gains, opt.ranges
     if raw_reference:
         st = iarc_settings(gains=gains, ranges=ranges, input_filter_hz=opt.input_filter_hz,
-                           pressure_filter_hz=opt.pressure_filter_hz, filter_reference=False)
+                           pressure_filter_hz=opt.pressure_filter_hz, filter_reference=False,
+                           valve_leakage_model=o.settings.valve_leakage_model)
         o = dataclasses.replace(o, settings=st)
     if key == "arc_fixed":
         o = dataclasses.replace(o, estimate=False)

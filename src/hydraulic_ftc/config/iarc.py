@@ -129,6 +129,12 @@ class IarcSettings(_Strict):
         description="x2_dot in the calculable derivative (7.35): 'model' = (7.44) on the law's "
                     "filtered inputs (the thesis); 'none' = left out, covered by h3 "
                     "(docs/iarc.md 'Acceleration estimate')")
+    valve_leakage_model: bool = Field(
+        default=True,
+        description="the test valve's laminar leakage (C.2.1, bench test_valve.leakage_l_min) "
+                    "in the law's valve inversion (7.56)-(7.58) and the estimator's valve "
+                    "flows (7.71)-(7.72); False: left out, as in the thesis "
+                    "(docs/iarc.md 'Valve leakage')")
 
 
 class InitialEstimates(_Strict):

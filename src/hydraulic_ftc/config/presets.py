@@ -68,7 +68,8 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
                   input_filter_hz: float = DEFAULT_INPUT_FILTER_HZ,
                   pressure_filter_hz: float | None = None, filter_reference: bool = True,
                   pressure_drop_min_bar: float = 5.0,
-                  acceleration_estimate: str | None = None) -> IarcSettings:
+                  acceleration_estimate: str | None = None,
+                  valve_leakage_model: bool = True) -> IarcSettings:
     """IARC settings from presets (names in data/presets or paths to TOML files).
 
     ``acceleration_estimate`` None: the gain set's own (``Gains.acceleration_estimate``, the
@@ -85,7 +86,8 @@ def iarc_settings(gains="table_9_2", ranges="table_9_1", design="default",
                         filter_reference=filter_reference,
                         pressure_drop_min_bar=pressure_drop_min_bar,
                         acceleration_estimate=_pick(acceleration_estimate,
-                                                    g.acceleration_estimate, "model"))
+                                                    g.acceleration_estimate, "model"),
+                        valve_leakage_model=valve_leakage_model)
 
 
 def _pick(*values):

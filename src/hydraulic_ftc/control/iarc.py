@@ -26,7 +26,7 @@ from numba import njit
 from hydraulic_ftc.config.iarc import L_MIN, IarcSettings
 from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.physics import indices as ix
-from hydraulic_ftc.physics.rig import reg_sqrt
+from hydraulic_ftc.physics.rig import reg_sqrt, valve_leakage
 
 # --- parameter vector of the law (declared once; offsets generated) ---------------------
 LAW_PARAMS = Layout("iarc_law_params", [
@@ -47,10 +47,13 @@ LAW_PARAMS = Layout("iarc_law_params", [
     Field("dp_min", 1, "Pa", "pressure-drop floor of the valve inversion"),
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
     Field("acc_model", 1, "flag", "1: x2_dot of (7.35) from the model (7.44); 0: taken as 0"),
+    Field("kleak", 1, "m3/(s Pa)", "test valve's laminar leakage per land (C.2.1) in the valve "
+          "model of the law (7.56)-(7.58) and the estimator (7.71)-(7.72); 0: left out (the "
+          "thesis)"),
 ])
 (IP_K1, IP_K2, IP_K3, IP_KSCALE, IP_EPS2, IP_EPS3, IP_H2, IP_H3, IP_KC, IP_A1, IP_A2, IP_V01,
- IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL) = (LAW_PARAMS.offset(n)
-                                                     for n in LAW_PARAMS.names())
+ IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL, IP_KLEAK) = (LAW_PARAMS.offset(n)
+                                                               for n in LAW_PARAMS.names())
 N_IP = LAW_PARAMS.size
 
 # --- outputs of one law evaluation (scratch, shown as diagnostics) ------------------------
@@ -117,6 +120,7 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_DP_MIN] = settings.pressure_drop_min_bar * 1e5
     cp[IP_DP_TR] = p[ix.DP_TR]
     cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
+    cp[IP_KLEAK] = p[ix.KLEAK_T] if settings.valve_leakage_model else 0.0
     return cp
 
 
@@ -176,7 +180,13 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
         d1 = max(p1 - pt, dpmin)
         d2 = max(ps - p2, dpmin)
     den = lp[IP_KQ] * kappa * (a1v1 * reg_sqrt(d1, dptr) + a2v2 * reg_sqrt(d2, dptr))
-    u = q_l / den  # unclipped: the kernel limits it to the valve range (and aborts at 1.5)
+    kl = lp[IP_KLEAK]
+    q_leak = 0.0
+    if kl > 0.0:  # C.2.1: the valve's laminar leakage flows whatever the spool does
+        q_leak = (a1v1 * valve_leakage(kl, p1, ps, pt)
+                  - a2v2 * valve_leakage(kl, p2, ps, pt))
+    # unclipped: the kernel limits it to the valve range (and aborts at 1.5)
+    u = (q_l - q_leak) / den
     out[LO_U] = u
     out[LO_Z1] = z1
     out[LO_Z2] = z2

@@ -37,6 +37,7 @@ from hydraulic_ftc.control.iarc import (
     IP_A2,
     IP_DP_TR,
     IP_KC,
+    IP_KLEAK,
     IP_KQ,
     IP_V01,
     IP_V02,
@@ -52,7 +53,7 @@ from hydraulic_ftc.estimation.rls import (
     rls_work_size,
 )
 from hydraulic_ftc.physics import indices as ix
-from hydraulic_ftc.physics.rig import valve_flows
+from hydraulic_ftc.physics.rig import valve_flows, valve_leakage
 
 ORDER = 3  # (7.73)
 N_CH = 11  # filter-bank channels; the last two only when the flow gain is estimated
@@ -197,7 +198,6 @@ def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
     for i, sel in enumerate(THETA_SEL):
         blk = f"rls{i + 1}."
         m = SIZES[i]
-        n = m if i == 0 else int(ep[E_NFLOW])
         th = np.zeros(m)
         th[:len(sel)] = theta0[list(sel)]  # theta8(0) = 0: the bench's flow gain
         STATE.view(es, blk + "theta")[:] = th
@@ -218,13 +218,16 @@ def _signals(y, u_prev, lp, raw):
     v1 = lp[IP_V01] + a1 * x
     v2 = lp[IP_V02] - a2 * x
     q1, q2 = valve_flows(u_prev, p1, p2, y[ix.Y_PS], y[ix.Y_PT], lp[IP_KQ], lp[IP_DP_TR])
+    kl = lp[IP_KLEAK]  # C.2.1: the valve's laminar leakage, as the plant model has it
+    ql1 = valve_leakage(kl, p1, y[ix.Y_PS], y[ix.Y_PT]) if kl > 0.0 else 0.0
+    ql2 = valve_leakage(kl, p2, y[ix.Y_PS], y[ix.Y_PT]) if kl > 0.0 else 0.0
     raw[C_FL] = p1 * a1 - p2 * a2  # y1 (7.70)
     raw[C_X2] = x2
     raw[C_S] = math.tanh(x2 / lp[IP_KC])
-    raw[C_Y2] = -a1 * a1 / v1 * x2 + q1 * a1 / v1  # y2 (7.71)
+    raw[C_Y2] = -a1 * a1 / v1 * x2 + (q1 + ql1) * a1 / v1  # y2 (7.71)
     raw[C_X3] = p1 * a1
     raw[C_A1V1] = a1 / v1
-    raw[C_Y3] = a2 * a2 / v2 * x2 + q2 * a2 / v2  # y3 (7.72)
+    raw[C_Y3] = a2 * a2 / v2 * x2 + (q2 + ql2) * a2 / v2  # y3 (7.72)
     raw[C_X4] = p2 * a2
     raw[C_A2V2] = a2 / v2
     raw[C_Q1] = q1 * a1 / v1  # theta8's regressors (config.estimator.FlowGainEstimate)
@@ -250,8 +253,8 @@ def g8_decay(g8, floor, gamma, phi, nu, dt):
     """One sample of theta8's adaptation gain: the least-squares decay (7.89) without
     forgetting of its diagonal entry, d g/dt = -g^2 phi8^2 / (1 + nu phi' Gamma phi), down to
     ``floor`` (gamma0, the constant-gain rate of the preset). Stepped in information form,
-    d(1/g)/dt = phi8^2 / (1 + nu q), exact over a sample for constant q and never below 0. ``gamma`` is the estimator's
-    3 x 3 Gamma (row major) with theta8's entry equal to ``g8``.
+    d(1/g)/dt = phi8^2 / (1 + nu q), exact over a sample for constant q and never below 0.
+    ``gamma`` is the estimator's 3 x 3 Gamma (row major) with theta8's entry equal to ``g8``.
 
     Why: estimators 2 and 3 run at Gamma = Gamma(0) (the reset (7.90) fires every sample,
     see the presets), so a slow theta8 (needed against leak confusion) is slow from the start

@@ -100,6 +100,13 @@ def valve_flows(xv, p_a, p_b, ps, pt, kq, dp_tr):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def valve_leakage(k, p_port, ps, pt):
+    """Laminar leakage into a valve port at pressure ``p_port`` [m3/s], C.2.1: one land
+    from supply, one to tank, ``k`` per land [m3/(s Pa)]: k (ps - p) - k (p - pt)."""
+    return k * (ps + pt - 2.0 * p_port)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def friction_force(v, b, fc, kc):
     """F_fric = B v + F_c tanh(v / k_c), (5.3)."""
     return b * v + fc * math.tanh(v / kc)
@@ -140,10 +147,10 @@ def chamber_flows(s, sched, p, q):
     q3, q4 = valve_flows(s[ix.XV_L], p3, p4, ps, pt, p[ix.KQ_L], dp_tr)
     # laminar valve leakage, C.2.1: one land from supply, one to tank, per port
     kt, kl = p[ix.KLEAK_T], p[ix.KLEAK_L]
-    q1 += kt * (ps + pt - 2.0 * p1)
-    q2 += kt * (ps + pt - 2.0 * p2)
-    q3 += kl * (ps + pt - 2.0 * p3)
-    q4 += kl * (ps + pt - 2.0 * p4)
+    q1 += valve_leakage(kt, p1, ps, pt)
+    q2 += valve_leakage(kt, p2, ps, pt)
+    q3 += valve_leakage(kl, p3, ps, pt)
+    q4 += valve_leakage(kl, p4, ps, pt)
     # fault leakage orifices on the test cylinder, (5.9)-(5.11)
     c = p[ix.CD_ORIF]
     q_li = q_le1 = q_le2 = 0.0
