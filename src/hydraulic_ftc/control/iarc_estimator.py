@@ -4,7 +4,9 @@ Per sample, from the raw measurements and the previous test-valve command u (the
 takes x_v = u, (7.58)):
 
 * raw signals (7.70)-(7.72) with V1, V2 from the measured position and the valve flows
-  Q1, Q2 of :func:`hydraulic_ftc.physics.rig.valve_flows` at the measured pressures;
+  Q1, Q2 of :func:`hydraulic_ftc.physics.rig.valve_flows` at the measured pressures, plus
+  the valve's own laminar leakage (:func:`hydraulic_ftc.physics.rig.valve_leakage`, C.2.1)
+  when ``IarcSettings.valve_leakage_model`` is on (the law's ``kleak`` > 0);
 * a 3rd-order Butterworth state-variable filter bank (:mod:`hydraulic_ftc.estimation.filters`)
   gives each filtered signal and its exact filtered derivative s x_f (7.73)-(7.76);
 * regressors (7.77)-(7.79), with the signs that follow from the model (7.2)-(7.3):
@@ -22,7 +24,10 @@ takes x_v = u, (7.58)):
 * optionally (``match_pressure_lag``) estimator 1's velocity channels x2, S(x2) pass the
   pressure transducers' first-order lag before the filter bank, as y1 = p1 A1 - p2 A2 does;
 * theta5 is estimated by estimators 2 and 3; the law uses their information-weighted
-  mean (:func:`hydraulic_ftc.estimation.rls.fuse_theta5`, weights 1 / Gamma_11).
+  mean (:func:`hydraulic_ftc.estimation.rls.fuse_theta5`, weights 1 / Gamma_11);
+* optionally (``FlowGainEstimate``) theta8 = 1 - kappa in estimators 2 and 3, fused the same
+  way; held without a velocity sensor and while the rod stands still; its entry of Gamma
+  starts at start_factor x gamma0 and decays to gamma0 (:func:`g8_decay`).
 """
 
 from __future__ import annotations
@@ -98,7 +103,7 @@ PARAMS = Layout("estimator_params", [
     Field("n_flow", 1, "count", "parameters of estimators 2 and 3: 2 (the thesis) or 3 (with "
           "theta8 = 1 - flow-gain factor, config.estimator.FlowGainEstimate)"),
     Field("g8_start", 2, "s/m4", "theta8's Gamma entry of estimators 2 and 3 at the start "
-          "(FlowGainEstimate.start_factor x gamma0); it decays to gamma0 (_g8_decay)"),
+          "(FlowGainEstimate.start_factor x gamma0); it decays to gamma0 (g8_decay)"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
