@@ -72,6 +72,30 @@ def test_condition_cost_equals_simulate_with_the_mismatch_scenario():
     assert abs(float(np.sqrt(np.mean(e0 * e0))) - per[0]["cost"]) > 1e-7
 
 
+def test_light_load_conditions_put_a_real_small_inertia_on_the_plant():
+    """LIGHT_LOAD_CONDITIONS (not in the default set): the plant's rod mass is the bench's
+    own plus the condition's emulated mass, in ideal mode a real inertia (analysis.campaign.
+    true_parameters, theta1 truth = MASS + emulated mass)."""
+    from hydraulic_ftc.analysis.campaign import true_parameters
+    from hydraulic_ftc.config import load_bench, plant_params
+    from hydraulic_ftc.physics import indices as ix
+    from hydraulic_ftc.tuning.problems import LIGHT_LOAD_CONDITIONS, _robust_context
+
+    assert not set(LIGHT_LOAD_CONDITIONS) & set(ROBUST_CONDITIONS)
+    assert not {c.seed for c in LIGHT_LOAD_CONDITIONS} & set(range(13))
+    bench_mass = plant_params(load_bench())[ix.MASS]
+    for c in LIGHT_LOAD_CONDITIONS:
+        ctx = _robust_context("nominal", "optimisation", 1.0, True, c, 1.5)
+        assert ctx.scenario.load_mode == "ideal"
+        r = hf.simulate(trajectory="constant", duration=0.2, controller="iarc",
+                        scenario=ctx.scenario, noise=False)
+        truth = true_parameters(r, ctx.scenario)[:, 0]
+        assert np.all(truth == pytest.approx(bench_mass + c.emulated_mass_kg))
+    bad = RobustCondition("bad", "ideal", 120, emulated_mass_kg=float("nan"))
+    with pytest.raises(ConfigError, match="emulated_mass_kg"):
+        RobustGainProblem(conditions=(bad,), duration=1.0).validate()
+
+
 def test_initial_population_holds_the_presets():
     from hydraulic_ftc.config.iarc import load_gains
     from hydraulic_ftc.tuning.ga import GaOptions, _algorithm

@@ -47,13 +47,15 @@ LAW_PARAMS = Layout("iarc_law_params", [
     Field("dp_min", 1, "Pa", "pressure-drop floor of the valve inversion"),
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
     Field("acc_model", 1, "flag", "1: x2_dot of (7.35) from the model (7.44); 0: taken as 0"),
+    Field("m_floor", 1, "kg", "damping mass floor: k2 + k1 max(0, m_floor - theta1_hat) "
+          "replaces k2 (IarcSettings.damping_mass_floor_kg); 0: off (the thesis)"),
     Field("kleak", 1, "m3/(s Pa)", "test valve's laminar leakage per land (C.2.1) in the valve "
           "model of the law (7.56)-(7.58) and the estimator (7.71)-(7.72); 0: left out (the "
           "thesis)"),
 ])
 (IP_K1, IP_K2, IP_K3, IP_KSCALE, IP_EPS2, IP_EPS3, IP_H2, IP_H3, IP_KC, IP_A1, IP_A2, IP_V01,
- IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL, IP_KLEAK) = (LAW_PARAMS.offset(n)
-                                                               for n in LAW_PARAMS.names())
+ IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL, IP_MFLOOR,
+ IP_KLEAK) = (LAW_PARAMS.offset(n) for n in LAW_PARAMS.names())
 N_IP = LAW_PARAMS.size
 
 # --- outputs of one law evaluation (scratch, shown as diagnostics) ------------------------
@@ -121,6 +123,7 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_DP_TR] = p[ix.DP_TR]
     cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
     cp[IP_KLEAK] = p[ix.KLEAK_T] if settings.valve_leakage_model else 0.0
+    cp[IP_MFLOOR] = settings.damping_mass_floor_kg
     return cp
 
 
@@ -135,6 +138,13 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     valve inversion (7.56)-(7.58) divides by.
     """
     k1, k2, k3 = lp[IP_K1], lp[IP_K2], lp[IP_K3]
+    # damping mass floor (beyond the thesis, off by default; IarcSettings.
+    # damping_mass_floor_kg): below m_floor the velocity-error gain grows by
+    # k1 (m_floor - theta1_hat), keeping the damping theta1_hat k1 + k2 of an m_floor load
+    dk2_dth1 = 0.0
+    if th[0] < lp[IP_MFLOOR]:
+        k2 = k2 + k1 * (lp[IP_MFLOOR] - th[0])
+        dk2_dth1 = -k1
     h2, h3 = lp[IP_H2], lp[IP_H3]
     eps2, eps3 = lp[IP_EPS2], lp[IP_EPS3]
     a1, a2 = lp[IP_A1], lp[IP_A2]
@@ -163,7 +173,8 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     da_dx1 = -(k2 + ks) * k1  # (7.39)
     da_dx2 = -th[0] * k1 + th[1] + th[2] * ds - (k2 + ks)  # (7.40), exact
     da_dt = th[0] * (jd + k1 * ad) + (k2 + ks) * (ad + k1 * vd)  # (7.43)
-    da_dth = dx2eq * dth[0] + x2 * dth[1] + s * dth[2] - dth[3]  # (7.41)
+    # (7.41); with the floor, alpha2 also depends on theta1 through k2: -dk2/dth1 z2
+    da_dth = (dx2eq - dk2_dth1 * z2) * dth[0] + x2 * dth[1] + s * dth[2] - dth[3]
     dalpha2c = da_dx1 * x2 + da_dx2 * x2dot_hat + da_dth + da_dt  # (7.35)
     a1v1 = a1 / v1
     a2v2 = a2 / v2

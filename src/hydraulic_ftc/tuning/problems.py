@@ -691,6 +691,7 @@ __all__ = [
     "GainProblem",
     "HftcError",
     "ROBUST_CONDITIONS",
+    "LIGHT_LOAD_CONDITIONS",
     "RobustCondition",
     "RobustGainProblem",
     "Variable",
@@ -715,13 +716,17 @@ class RobustCondition:
     ``mismatch`` is a tuple of (field, value) pairs of
     :class:`hydraulic_ftc.config.scenario.Mismatch` (the plant relative to the controller's
     bench, which stays the nominal AAU bench); ``seed`` the sensor-noise seed (never one of
-    the campaign's scenario seeds 1-12).
+    the campaign's scenario seeds 1-12). ``emulated_mass_kg`` replaces the scenario's
+    emulated mass by a constant (with ``load_mode = "ideal"`` a real inertia of that mass plus
+    the bench's own): the light loads the default conditions do not contain
+    (:data:`LIGHT_LOAD_CONDITIONS`; docs/robustness.md "What is still open").
     """
 
     name: str
     load_mode: str
     seed: int
     mismatch: tuple[tuple[str, float], ...] = ()
+    emulated_mass_kg: float | None = None
 
 
 # the corners of issue 10 item 2: flow gain +-15 %, volumes +-30 %, beta +-30 %, +1 ms.
@@ -746,6 +751,14 @@ ROBUST_CONDITIONS: tuple[RobustCondition, ...] = (
     RobustCondition("ideal soft/slow +1 ms", "ideal", 106, _SOFT_SLOW),
     RobustCondition("emulated stiff/fast +1 ms", "force_controller", 107, _STIFF_FAST),
     RobustCondition("ideal stiff/fast +1 ms", "ideal", 108, _STIFF_FAST),
+)
+# real inertias the default conditions leave out (not used by default): the bench alone
+# (25 kg, the `no_mass_emulation` fault), and 1.5 t / 3 t, where today's default gains
+# limit-cycle (1.5 t) or are marginal (docs/robustness.md "What is still open")
+LIGHT_LOAD_CONDITIONS: tuple[RobustCondition, ...] = (
+    RobustCondition("ideal 25 kg", "ideal", 109, emulated_mass_kg=0.0),
+    RobustCondition("ideal 1.5 t", "ideal", 110, emulated_mass_kg=1500.0),
+    RobustCondition("ideal 3 t", "ideal", 111, emulated_mass_kg=3000.0),
 )
 
 
@@ -774,6 +787,14 @@ def _robust_context(scenario: str, trajectory: str, duration: float | None, nois
     if cond.mismatch:
         upd["mismatch"] = validate_dict(Mismatch, dict(cond.mismatch),
                                         source=f"robust condition {cond.name!r}: mismatch")
+    if cond.emulated_mass_kg is not None:
+        from hydraulic_ftc.faults import Constant
+
+        if not (math.isfinite(cond.emulated_mass_kg) and cond.emulated_mass_kg >= 0.0):
+            raise ConfigError(f"robust condition {cond.name!r}: emulated_mass_kg must be a "
+                              f"finite mass >= 0, got {cond.emulated_mass_kg}")
+        upd["signals"] = sc.signals.model_copy(update={"emulated_mass_kg": Constant(
+            kind="constant", value=float(cond.emulated_mass_kg))})
     sc = sc.model_copy(update=upd)
     dt = 1.0 / cbench.sensors.sample_rate_hz
     default = float(tr.make(trajectory, dt=dt).duration)

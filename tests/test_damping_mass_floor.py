@@ -1,0 +1,112 @@
+"""The damping mass floor of the IARC law (IarcSettings.damping_mass_floor_kg; off by default).
+
+Why it exists (docs/robustness.md "What is still open"): in the backstepping law (7.15)-(7.17)
+the velocity-error damping is theta1_hat k1 + k2; with the 25 kg of `no_mass_emulation` it
+falls from ~133 to ~3.5 kN s/m and the force loop's lag error reaches the position ~7x more.
+Below the floor the law uses k2 + k1 (m_floor - theta1_hat) in place of k2. It is not the
+default: it makes a real 1-3 t inertia worse (measured 2.76 -> 3.84 mm at 1.5 t).
+
+References: the law with k2 replaced by hand (the same formula, another code path), and a
+central finite difference of alpha2 over theta1 for the d alpha2 / d theta1 term of (7.41).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import hydraulic_ftc as hf
+from hydraulic_ftc.config import load_bench, plant_params
+from hydraulic_ftc.config.presets import iarc_settings
+from hydraulic_ftc.config.scenario import load_scenario
+from hydraulic_ftc.control import iarc as law
+from hydraulic_ftc.control.settings import iarc_options
+
+ARGS = (0.0102, 0.049, 80e5, 100e5, 180e5, 1e5, np.array([0.01, 0.05, 0.2, 0.0]))
+
+
+def _lp(floor: float, k2: float | None = None):
+    s = iarc_settings(gains="robust")
+    s = s.model_copy(update={"damping_mass_floor_kg": floor})
+    if k2 is not None:
+        s = s.model_copy(update={"gains": s.gains.model_copy(update={"k2_ns_m": k2})})
+    return law.law_params(s, plant_params(load_bench()))
+
+
+def _eval(lp, theta1, dth=None):
+    th = np.array([theta1, 16500.0, 120.0, 0.0, 1 / 7e8, 0.0, 0.0])
+    out = np.zeros(law.N_LO)
+    u = law.iarc_law(lp, th, np.zeros(7) if dth is None else dth, *ARGS, out)
+    return u, out
+
+
+def test_off_by_default_and_inactive_above_the_floor():
+    assert iarc_settings().damping_mass_floor_kg == 0.0
+    u0, out0 = _eval(_lp(0.0), 6500.0)
+    u1, out1 = _eval(_lp(4500.0), 6500.0)  # theta1_hat above the floor: the same law
+    assert u0 == u1 and np.array_equal(out0, out1)
+
+
+def test_below_the_floor_k2_grows_by_k1_times_the_missing_mass():
+    lp = _lp(4500.0)
+    k1, k2 = lp[law.IP_K1], lp[law.IP_K2]
+    theta1 = 25.0
+    _, out = _eval(lp, theta1)
+    _, out_ref = _eval(_lp(0.0, k2=k2 + k1 * (4500.0 - theta1)), theta1)
+    # alpha2 (7.15) and its calculable derivative (7.35) as with that k2; the command differs
+    # through h3 (7.55), which stays sized from the preset's k2 (robust_gains)
+    for i in (law.LO_ALPHA2, law.LO_DALPHA2C, law.LO_Z3):
+        assert out[i] == pytest.approx(out_ref[i], rel=1e-12)
+
+
+def test_the_theta1_rate_term_is_the_derivative_of_alpha2():
+    """(7.35), (7.41): dalpha2c carries d alpha2 / d theta1 x theta1_dot; with the floor alpha2
+    depends on theta1 also through k2. Checked against a central difference of alpha2."""
+    lp = _lp(4500.0)
+    theta1, h = 300.0, 1e-3
+    _, o_p = _eval(lp, theta1 + h)
+    _, o_m = _eval(lp, theta1 - h)
+    fd = (o_p[law.LO_ALPHA2] - o_m[law.LO_ALPHA2]) / (2 * h)
+    dth = np.zeros(7)
+    dth[0] = 1.0
+    _, o1 = _eval(lp, theta1, dth)
+    _, o0 = _eval(lp, theta1)
+    analytic = o1[law.LO_DALPHA2C] - o0[law.LO_DALPHA2C]
+    assert analytic == pytest.approx(fd, rel=1e-6)
+    # and without the floor it is the thesis's term, d alpha2 / d theta1 = dx2eq
+    lp0 = _lp(0.0)
+    _, q_p = _eval(lp0, theta1 + h)
+    _, q_m = _eval(lp0, theta1 - h)
+    _, q1 = _eval(lp0, theta1, dth)
+    _, q0 = _eval(lp0, theta1)
+    fd0 = (q_p[law.LO_ALPHA2] - q_m[law.LO_ALPHA2]) / (2 * h)
+    assert q1[law.LO_DALPHA2C] - q0[law.LO_DALPHA2C] == pytest.approx(fd0, rel=1e-6)
+    assert abs(analytic - fd0) > 1e-3 * abs(fd0)  # the floor's term is not negligible here
+
+
+def test_the_floor_stiffens_the_loop_without_the_mass():
+    """no_mass_emulation, sine, 20 s, emulated load, noise (campaign seed): measured over
+    50 s 0.094 mm without the floor and 0.048 mm with 4500 kg (docs/robustness.md)."""
+    def rms(floor):
+        opt = iarc_options()
+        opt = dataclasses.replace(opt, settings=opt.settings.model_copy(
+            update={"damping_mass_floor_kg": floor}))
+        sc = load_scenario("no_mass_emulation")
+        r = hf.simulate(trajectory="sine", duration=20.0, controller="iarc", scenario=sc,
+                        iarc=opt)
+        t = r["t"]
+        e = (r["x_ref"] - r["x"])[t > 5.0]
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    assert rms(4500.0) < 0.7 * rms(0.0)
+
+
+def test_a_bad_floor_names_the_field():
+    from hydraulic_ftc.config.iarc import IarcSettings
+    from hydraulic_ftc.config.loader import validate_dict
+    from hydraulic_ftc.errors import ConfigError
+
+    d = iarc_settings().model_dump()
+    d["damping_mass_floor_kg"] = -1.0
+    with pytest.raises(ConfigError, match="damping_mass_floor_kg"):
+        validate_dict(IarcSettings, d, source="test")
