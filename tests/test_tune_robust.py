@@ -91,6 +91,11 @@ def test_light_load_conditions_put_a_real_small_inertia_on_the_plant():
                         scenario=ctx.scenario, noise=False)
         truth = true_parameters(r, ctx.scenario)[:, 0]
         assert np.all(truth == pytest.approx(bench_mass + c.emulated_mass_kg))
+    from hydraulic_ftc.tuning.problems import robust_conditions
+
+    # `hftc tune robust --light-loads` appends them; the default set stays the 8 conditions
+    assert robust_conditions() == ROBUST_CONDITIONS
+    assert robust_conditions(True) == ROBUST_CONDITIONS + LIGHT_LOAD_CONDITIONS
     bad = RobustCondition("bad", "ideal", 120, emulated_mass_kg=float("nan"))
     with pytest.raises(ConfigError, match="emulated_mass_kg"):
         RobustGainProblem(conditions=(bad,), duration=1.0).validate()

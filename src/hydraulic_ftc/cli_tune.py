@@ -192,18 +192,23 @@ def register(app: typer.Typer) -> None:
         acceleration_estimate: Annotated[str, typer.Option(
             help="law form the gains are tuned for: model (7.44) | none "
                  "(docs/iarc.md)")] = "model",
+        light_loads: Annotated[bool, typer.Option(
+            "--light-loads/--no-light-loads",
+            help="add real inertias of 25 kg, 1.5 t and 3 t (ideal load) to the conditions "
+                 "(tuning.problems.LIGHT_LOAD_CONDITIONS; docs/robustness.md)")] = False,
     ) -> None:
         """Robust gains: worst-case RMS position error over both load modes and plant
         mismatch corners (flow gain +-15 %, volumes +-30 %, beta +-30 %, +1 ms delay),
         noise seeds the campaign does not use (docs/tuning.md)."""
-        from hydraulic_ftc.tuning.problems import RobustGainProblem
+        from hydraulic_ftc.tuning.problems import RobustGainProblem, robust_conditions
 
         init = tuple(s.strip() for s in initial.split(",") if s.strip())
         if acceleration_estimate not in ("model", "none"):
             _fail(f"--acceleration-estimate: {acceleration_estimate!r}; valid: model, none")
         problem = RobustGainProblem(ranges=ranges, bounds=bounds, estimator=estimator,
                                     duration=duration, quantile=quantile, initial=init,
-                                    acceleration_estimate=acceleration_estimate)
+                                    acceleration_estimate=acceleration_estimate,
+                                    conditions=robust_conditions(light_loads))
         _run(problem, generations, population, seed, workers, scheduler, out, resume)
 
     @tune_app.command("estimator")

@@ -692,6 +692,7 @@ __all__ = [
     "HftcError",
     "ROBUST_CONDITIONS",
     "LIGHT_LOAD_CONDITIONS",
+    "robust_conditions",
     "RobustCondition",
     "RobustGainProblem",
     "Variable",
@@ -760,6 +761,12 @@ LIGHT_LOAD_CONDITIONS: tuple[RobustCondition, ...] = (
     RobustCondition("ideal 1.5 t", "ideal", 110, emulated_mass_kg=1500.0),
     RobustCondition("ideal 3 t", "ideal", 111, emulated_mass_kg=3000.0),
 )
+
+
+def robust_conditions(light_loads: bool = False) -> tuple[RobustCondition, ...]:
+    """The robust problem's conditions: :data:`ROBUST_CONDITIONS`, with
+    :data:`LIGHT_LOAD_CONDITIONS` appended when ``light_loads``."""
+    return ROBUST_CONDITIONS + (LIGHT_LOAD_CONDITIONS if light_loads else ())
 
 
 @dataclass
