@@ -96,9 +96,10 @@ def test_light_load_conditions_put_a_real_small_inertia_on_the_plant():
     # `hftc tune robust --light-loads` appends them; the default set stays the 8 conditions
     assert robust_conditions() == ROBUST_CONDITIONS
     assert robust_conditions(True) == ROBUST_CONDITIONS + LIGHT_LOAD_CONDITIONS
-    bad = RobustCondition("bad", "ideal", 120, emulated_mass_kg=float("nan"))
-    with pytest.raises(ConfigError, match="emulated_mass_kg"):
-        RobustGainProblem(conditions=(bad,), duration=1.0).validate()
+    for v in (float("nan"), -500.0):  # not finite; below the scenario signal's range
+        bad = RobustCondition("bad", "ideal", 120, emulated_mass_kg=v)
+        with pytest.raises(ConfigError, match="emulated_mass_kg"):
+            RobustGainProblem(conditions=(bad,), duration=1.0).validate()
 
 
 def test_initial_population_holds_the_presets():

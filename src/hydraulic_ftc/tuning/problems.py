@@ -794,14 +794,12 @@ def _robust_context(scenario: str, trajectory: str, duration: float | None, nois
     if cond.mismatch:
         upd["mismatch"] = validate_dict(Mismatch, dict(cond.mismatch),
                                         source=f"robust condition {cond.name!r}: mismatch")
-    if cond.emulated_mass_kg is not None:
+    if cond.emulated_mass_kg is not None:  # its range is checked with the scenario's signals
         from hydraulic_ftc.faults import Constant
 
-        if not (math.isfinite(cond.emulated_mass_kg) and cond.emulated_mass_kg >= 0.0):
-            raise ConfigError(f"robust condition {cond.name!r}: emulated_mass_kg must be a "
-                              f"finite mass >= 0, got {cond.emulated_mass_kg}")
-        upd["signals"] = sc.signals.model_copy(update={"emulated_mass_kg": Constant(
-            kind="constant", value=float(cond.emulated_mass_kg))})
+        m = validate_dict(Constant, {"kind": "constant", "value": cond.emulated_mass_kg},
+                          source=f"robust condition {cond.name!r}: emulated_mass_kg")
+        upd["signals"] = sc.signals.model_copy(update={"emulated_mass_kg": m})
     sc = sc.model_copy(update=upd)
     dt = 1.0 / cbench.sensors.sample_rate_hz
     default = float(tr.make(trajectory, dt=dt).duration)
