@@ -340,7 +340,8 @@ def _call(theta, gamma, phi, y, *, nu=0.0, alpha=0.0, rho_max=np.inf, rho_min=0.
     td = np.zeros(n)
     info = np.zeros(2, dtype=np.int64) if info is None else info
     eps = rls_step(
-        theta, gamma, np.asarray(phi, float), y, DT, nu, alpha, rho_max, rho_min,
+        theta, gamma, np.asarray(phi, float), y, DT, nu, np.full(n, float(alpha)), rho_max,
+        rho_min,
         np.ones(n) if gamma0 is None else gamma0,
         np.full(n, -np.inf) if tmin is None else tmin,
         np.full(n, np.inf) if tmax is None else tmax,
@@ -378,7 +379,8 @@ def test_any_parameter_count_converges(n):
     for _ in range(8000):
         phi = rng.normal(size=n)
         rls_step(
-            theta, gamma, phi, phi @ theta_true, DT, 0.1, 2.0, 1e4, 1e-6, np.full(n, 50.0),
+            theta, gamma, phi, phi @ theta_true, DT, 0.1, np.full(n, 2.0), 1e4, 1e-6,
+            np.full(n, 50.0),
             -inf, inf, inf, True, work, td, info,
         )  # fmt: skip
     np.testing.assert_allclose(theta, theta_true, atol=1e-3)
@@ -394,7 +396,7 @@ def test_projection_keeps_estimate_in_range():
     for _ in range(20000):
         phi = np.array([rng.normal(0, 1.0), rng.normal(0, 0.1), rng.choice([-1, 1]), -1.0])
         rls_step(
-            theta, gamma, phi, phi @ theta_true, DT, 0.148, 0.979, 1.19e7, 0.0932,
+            theta, gamma, phi, phi @ theta_true, DT, 0.148, np.full(4, 0.979), 1.19e7, 0.0932,
             np.array([4250.0, 2690, 2890, 2140]), THETA1_MIN, THETA1_MAX, INF4, True,
             work, td, info,
         )  # fmt: skip
@@ -511,7 +513,10 @@ def test_preset_is_table_8_3_in_si(preset):
     np.testing.assert_allclose(e2.theta_dot_max, [164e-8, 198e-6])
     np.testing.assert_allclose(e3.theta_dot_max, [164e-8, 159e-6])
     assert (e1.nu, e2.nu, e3.nu) == (0.148, 0.010, 0.023)
-    assert (e1.alpha, e2.alpha, e3.alpha) == (0.979, 0.639, 0.621)
+    assert (preset.estimator1.alpha, preset.estimator2.alpha, preset.estimator3.alpha) == (
+        0.979, 0.639, 0.621)
+    for e, a in ((e1, 0.979), (e2, 0.639), (e3, 0.621)):  # one alpha for all parameters (7.88)
+        np.testing.assert_array_equal(e.alpha, np.full(e.gamma0.size, a))
     np.testing.assert_allclose([e1.rho_max, e2.rho_max, e3.rho_max], [1190e4, 1290e4, 1030e4])
     np.testing.assert_allclose([e1.rho_min, e2.rho_min, e3.rho_min], [9.32e-2, 6.86e-10, 14.3e-10])
     assert preset.cutoff_hz == 15.0 and preset.velocity_gate_m_s == pytest.approx(5e-3)

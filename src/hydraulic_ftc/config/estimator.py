@@ -40,7 +40,7 @@ class RlsArrays(NamedTuple):
     gamma0: np.ndarray  # diagonal of Γ(0), also the reset value (7.89)-(7.90)
     theta_dot_max: np.ndarray  # θ̇_M per parameter (7.91)
     nu: float  # ν (7.87)
-    alpha: float  # α [1/s] (7.88)
+    alpha: np.ndarray  # α_i [1/s] per parameter (7.88); all α unless alpha_per_parameter
     rho_max: float  # ρ_M (7.91)
     rho_min: float  # ρ_l (7.90)
 
@@ -55,6 +55,11 @@ class _Rls(_Strict):
     rho_min: float = Field(
         ge=0, allow_inf_nan=False, description="covariance-reset eigenvalue ρ_l of Γ (7.90)"
     )
+    alpha_per_parameter: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = Field(
+        default=None,
+        description="vector forgetting: θ_i's information fades at its own α_i [1/s] "
+        "(estimation.rls); one value per parameter; None = alpha for all (7.88)",
+    )
 
     @model_validator(mode="after")
     def _rho_order(self):
@@ -62,6 +67,10 @@ class _Rls(_Strict):
             raise ValueError(
                 f"rho_min ({self.rho_min}) must be smaller than rho_max ({self.rho_max})"
             )
+        ap = self.alpha_per_parameter
+        if ap is not None and len(ap) != len(self.gamma0):
+            raise ValueError(f"alpha_per_parameter has {len(ap)} values, gamma0 has "
+                             f"{len(self.gamma0)}")
         return self
 
     def arrays(self) -> RlsArrays:
@@ -70,7 +79,8 @@ class _Rls(_Strict):
             gamma0=np.array(self.gamma0, dtype=np.float64),
             theta_dot_max=np.array(self.theta_dot_max, dtype=np.float64),
             nu=float(self.nu),
-            alpha=float(self.alpha),
+            alpha=np.array(self.alpha_per_parameter if self.alpha_per_parameter is not None
+                           else [self.alpha] * len(self.gamma0), dtype=np.float64),
             rho_max=float(self.rho_max),
             rho_min=float(self.rho_min),
         )
@@ -131,6 +141,37 @@ class FlowGainEstimate(_Strict):
                     "update (7.89) to gamma0 as information accumulates [-]; 1: constant gain")
 
 
+class ChangeReset(_Strict):
+    """Estimator 1 takes a parameter as unknown again when its estimate departs from its own
+    recent mean (issue 10, mass re-convergence).
+
+    With forgetting α the estimate is a least-squares fit over about the last 1/α seconds:
+    a fast α follows a mass step quickly but is noisy in between (the test-pressure noise
+    alone spreads a 1 s fit of the mass by about 60 kg), a slow α is quiet but slow. With a
+    slow α for the mass (``ForceEstimator.alpha_per_parameter``) this section makes it fast
+    again after a change: while ``|θ̂_i − m_i| > threshold_i`` for a watched parameter, where
+    m_i is θ̂_i low-passed with ``tau_s``, Γ1[i, i] += Γ1(0)[i, i] (the start value (7.89);
+    the information on the other parameters is kept) and m ← θ̂. No reset is taken for
+    ``hold_s`` afterwards and after the start, and none while any estimate departs by more
+    than its ``veto`` (another parameter is changing: a friction step moves the mass
+    estimate too) or a rate limit (7.91) binds; m follows θ̂ meanwhile (control.
+    iarc_estimator.change_reset)."""
+    threshold: list[_PosOrInf] = Field(
+        min_length=4, max_length=4,
+        description="departure of θ̂1..θ̂4 from their mean that restarts the fit [kg, Ns/m, N, "
+                    "N]; inf = that parameter is not watched")
+    veto: list[_PosOrInf] = Field(
+        default=[np.inf] * 4, min_length=4, max_length=4,
+        description="a departure of θ̂1..θ̂4 beyond this [kg, Ns/m, N, N] holds the reset: "
+                    "another parameter is changing; inf = no veto")
+    tau_s: float = Field(gt=0, allow_inf_nan=False,
+                         description="time constant of the mean m the estimate is compared "
+                                     "with [s]")
+    hold_s: float = Field(ge=0, allow_inf_nan=False,
+                          description="no reset for this long after a reset and after the "
+                                      "start [s]")
+
+
 class EstimatorSettings(_Strict):
     """The estimator of ch. 7.2: SVF cut-off, excitation gates, three RLS settings."""
 
@@ -168,6 +209,11 @@ class EstimatorSettings(_Strict):
         default=None,
         description="estimators 2 and 3 also estimate the test valve's flow-gain factor; "
         "None = the thesis (the bench's flow gain is taken as exact)",
+    )
+    change_reset: ChangeReset | None = Field(
+        default=None,
+        description="estimator 1 restarts its fit (Γ1 ← Γ1(0)) when an estimate departs from "
+        "its recent mean; None = the thesis (only the eigenvalue reset (7.90))",
     )
     estimator1: ForceEstimator
     estimator2: PressureEstimator

@@ -27,7 +27,11 @@ takes x_v = u, (7.58)):
   mean (:func:`hydraulic_ftc.estimation.rls.fuse_theta5`, weights 1 / Gamma_11);
 * optionally (``FlowGainEstimate``) theta8 = 1 - kappa in estimators 2 and 3, fused the same
   way; held without a velocity sensor and while the rod stands still; its entry of Gamma
-  starts at start_factor x gamma0 and decays to gamma0 (:func:`g8_decay`).
+  starts at start_factor x gamma0 and decays to gamma0 (:func:`g8_decay`);
+* optionally each parameter forgets at its own rate (``alpha_per_parameter``, vector
+  forgetting in :func:`~hydraulic_ftc.estimation.rls.rls_step`), and estimator 1 takes a
+  parameter whose estimate leaves its own recent mean as unknown again (``ChangeReset``,
+  :func:`change_reset`).
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.dsp import lag_factor
 from hydraulic_ftc.estimation.filters import butter_svf, svf_bank_step
 from hydraulic_ftc.estimation.rls import (
+    FLAG_RATE_LIMITED,
     INFO_RESETS,
     INFO_SIZE,
     fuse_theta5,
@@ -71,7 +76,7 @@ THETA_SEL = ((0, 1, 2, 3), (4, 5), (4, 6))  # which theta each estimator holds (
 def _rls_params(n: int) -> Layout:
     return Layout(f"rls{n}_params", [
         Field("nu", 1, "-", "normalisation factor (7.87)"),
-        Field("alpha", 1, "1/s", "forgetting factor (7.88)"),
+        Field("alpha", n, "1/s", "forgetting factor of each parameter (7.88)"),
         Field("rho_max", 1, "SI", "largest eigenvalue of Gamma (7.91)"),
         Field("rho_min", 1, "SI", "reset threshold (7.90)"),
         Field("gamma0", n, "SI", "diagonal of Gamma(0) (7.89)"),
@@ -104,6 +109,11 @@ PARAMS = Layout("estimator_params", [
           "theta8 = 1 - flow-gain factor, config.estimator.FlowGainEstimate)"),
     Field("g8_start", 2, "s/m4", "theta8's Gamma entry of estimators 2 and 3 at the start "
           "(FlowGainEstimate.start_factor x gamma0); it decays to gamma0 (g8_decay)"),
+    Field("cd_threshold", 4, "SI", "estimator 1: departure of theta1..4 from their mean that "
+          "restarts the fit (config.estimator.ChangeReset; inf = not watched)"),
+    Field("cd_veto", 4, "SI", "a departure beyond this of any parameter holds the change reset"),
+    Field("cd_a", 1, "-", "dt / tau of that mean; 0 = no change reset"),
+    Field("cd_hold", 1, "s", "no change reset for this long after one and after the start"),
     *[Field(f"rls{i + 1}", _rls_params(n).size, "-", f"estimator {i + 1}", sub=_rls_params(n))
       for i, n in enumerate(SIZES)],
 ])
@@ -113,6 +123,9 @@ STATE = Layout("estimator_state", [
       for i, n in enumerate(SIZES)],
     Field("lag", 2, "SI", "velocity and S(x2) through the pressure lag [m/s, -]"),
     Field("g8", 2, "s/m4", "theta8's Gamma entry (its reset value) of estimators 2 and 3"),
+    Field("cd_mean", 4, "SI", "estimator 1: theta1..4 low-passed (ChangeReset)"),
+    Field("cd_hold", 1, "s", "time left without change reset"),
+    Field("cd_resets", 1, "count", "change resets so far"),
 ])
 SCRATCH = Layout("estimator_scratch", [
     Field("raw", N_CH, "SI", "raw channel values (7.70)-(7.72)"),
@@ -154,7 +167,20 @@ assert _rls_state(4).offset("info") == R_INFO1 and _rls_state(3).offset("info") 
 E_NFLOW = PARAMS.offset("n_flow")
 E_G8 = PARAMS.offset("g8_start")
 R_G0 = _rls_params(3).offset("gamma0")  # Gamma(0) inside an RLS parameter block
+R_G0_1 = _rls_params(4).offset("gamma0")
+for _m in (3, 4):  # the offsets _run_rls computes from the capacity m
+    _L = _rls_params(_m)
+    assert (_L.offset("alpha"), _L.offset("rho_max"), _L.offset("rho_min"), _L.offset("gamma0"),
+            _L.offset("theta_min"), _L.offset("theta_dot_max")) == (1, 1 + _m, 2 + _m, 3 + _m,
+                                                                  3 + 2 * _m, 3 + 4 * _m)
 S_G8 = STATE.offset("g8")
+E_CD_THR = PARAMS.offset("cd_threshold")
+E_CD_A = PARAMS.offset("cd_a")
+E_CD_VETO = PARAMS.offset("cd_veto")
+E_CD_HOLD = PARAMS.offset("cd_hold")
+S_CD_M = STATE.offset("cd_mean")
+S_CD_H = STATE.offset("cd_hold")
+S_CD_N = STATE.offset("cd_resets")
 
 
 def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
@@ -175,15 +201,21 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
     ep[E_AGATE] = settings.acceleration_gate_m_s2
     ep[E_VGATE_FLOW] = settings.flow_velocity_gate_m_s
     ep[E_LAG] = lag_factor(dt, pressure_tau_s) if settings.match_pressure_lag else 1.0
+    cr = settings.change_reset
+    if cr is not None:
+        ep[E_CD_THR:E_CD_THR + 4] = cr.threshold
+        ep[E_CD_VETO:E_CD_VETO + 4] = cr.veto
+        ep[E_CD_A] = dt / cr.tau_s
+        ep[E_CD_HOLD] = cr.hold_s
     fg = settings.flow_gain
     ep[E_NFLOW] = 2.0 if fg is None else 3.0
     for i, (arr, sel) in enumerate(zip(settings.arrays(), THETA_SEL, strict=True)):
         blk = f"rls{i + 1}."
+        n = len(sel)
         ep[PARAMS.slice(blk + "nu").start] = arr.nu
-        ep[PARAMS.slice(blk + "alpha").start] = arr.alpha
+        PARAMS.view(ep, blk + "alpha")[:n] = arr.alpha
         ep[PARAMS.slice(blk + "rho_max").start] = arr.rho_max
         ep[PARAMS.slice(blk + "rho_min").start] = arr.rho_min
-        n = len(sel)
         PARAMS.view(ep, blk + "gamma0")[:n] = arr.gamma0
         PARAMS.view(ep, blk + "theta_min")[:n] = theta_min[list(sel)]
         PARAMS.view(ep, blk + "theta_max")[:n] = theta_max[list(sel)]
@@ -191,6 +223,8 @@ def params(settings, theta_min: np.ndarray, theta_max: np.ndarray, dt: float,
         if i > 0:  # theta8 = 1 - kappa: its slot (unused when n_flow = 2)
             g = 1.0 if fg is None else fg.gamma0[i - 1]
             PARAMS.view(ep, blk + "gamma0")[2] = g
+            own = settings.estimator2 if i == 1 else settings.estimator3
+            PARAMS.view(ep, blk + "alpha")[2] = own.alpha  # theta8 forgets like the estimator
             PARAMS.view(ep, blk + "theta_min")[2] = 0.0 if fg is None else 1.0 - fg.factor_max
             PARAMS.view(ep, blk + "theta_max")[2] = 0.0 if fg is None else 1.0 - fg.factor_min
             PARAMS.view(ep, blk + "theta_dot_max")[2] = 1.0 if fg is None else fg.theta_dot_max
@@ -213,6 +247,9 @@ def set_initial(ep: np.ndarray, es: np.ndarray, theta0: np.ndarray) -> None:
         if i > 0:  # theta8 starts from its start value (FlowGainEstimate.start_factor)
             g[2, 2] = es[S_G8 + i - 1] = ep[E_G8 + i - 1]
         STATE.view(es, blk + "gamma")[:] = g.ravel()
+    es[S_CD_M:S_CD_M + 4] = theta0[:4]
+    es[S_CD_H] = ep[E_CD_HOLD]
+    es[S_CD_N] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -277,6 +314,41 @@ def g8_decay(g8, floor, gamma, phi, nu, dt):
 
 
 @njit(cache=True, error_model="numpy")
+def change_reset(ep, es, dt, update):
+    """Estimator 1's change reset (config.estimator.ChangeReset), after its update.
+
+    The mean m of theta1..4 follows theta_hat with dt / tau while the estimator updates.
+    When |theta_hat_i - m_i| exceeds its threshold, parameter i is taken as unknown again:
+    Gamma1[i, i] += Gamma1(0)[i, i] (the start value (7.89); Gamma1 stays symmetric positive
+    definite, the information on the other parameters is kept) and m <- theta_hat; then no
+    further reset is taken for the hold time (counted in time, m follows theta_hat meanwhile).
+    """
+    if (es[ES1 + R_INFO1 + 1:ES1 + R_INFO1 + 2].view(np.int64)[0] & FLAG_RATE_LIMITED) != 0:
+        es[S_CD_H] = ep[E_CD_HOLD]  # a rate limit binds (7.91): a transient, not evidence
+    if es[S_CD_H] > 0.0 or not update:
+        es[S_CD_H] -= dt
+        for i in range(4):
+            es[S_CD_M + i] = es[ES1 + i]
+        return
+    a = ep[E_CD_A]
+    veto = False
+    for i in range(4):
+        es[S_CD_M + i] += a * (es[ES1 + i] - es[S_CD_M + i])
+        veto |= abs(es[ES1 + i] - es[S_CD_M + i]) > ep[E_CD_VETO + i]
+    fired = False
+    for i in range(4):
+        if not veto and abs(es[ES1 + i] - es[S_CD_M + i]) > ep[E_CD_THR + i]:
+            es[ES1 + R_GAMMA1 + 5 * i] += ep[EP1 + R_G0_1 + i]  # Gamma1[i, i] += gamma0_i
+            fired = True
+    if fired or veto:
+        for i in range(4):
+            es[S_CD_M + i] = es[ES1 + i]
+        es[S_CD_H] = ep[E_CD_HOLD]
+        if fired:
+            es[S_CD_N] += 1.0
+
+
+@njit(cache=True, error_model="numpy")
 def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update, g8):
     """RLS of an estimator whose blocks have capacity ``m`` (Gamma m x m, row major), with
     the first ``n`` <= m parameters active: the leading n x n block of Gamma is updated
@@ -286,7 +358,7 @@ def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update, g8):
     g = es[so + m:so + m + m * m].reshape((m, m))
     tdot = es[so + m + m * m:so + m + m * m + n]
     info = es[so + 2 * m + m * m:so + 2 * m + m * m + 2].view(np.int64)
-    b = eo + 4
+    b = eo + 3 + m  # gamma0 (layout _rls_params(m): nu, alpha[m], rho_max, rho_min, gamma0[m], ...)
     if n == m:
         gamma = g
     else:
@@ -300,8 +372,8 @@ def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update, g8):
         for i in range(n):
             g0[i] = ep[b + i]
         g0[2] = g8
-    eps = rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1], ep[eo + 2], ep[eo + 3],
-                   g0, ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
+    eps = rls_step(theta, gamma, phi[:n], yv, dt, ep[eo], ep[eo + 1:eo + 1 + n], ep[eo + 1 + m],
+                   ep[eo + 2 + m], g0, ep[b + m:b + m + n], ep[b + 2 * m:b + 2 * m + n],
                    ep[b + 3 * m:b + 3 * m + n], update, work[:m * m + m], tdot, info)
     if n < m:
         for i in range(n):
@@ -350,6 +422,8 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     phi1[3] = -1.0  # (-1)_f of a constant
     eps_out[0] = _run_rls(ep, es, ew[W_WORK1:W_WORK1 + N_WORK1], EP1, ES1, 4, 4, phi1,
                           z[C_FL, 0], dt, update, 0.0)
+    if ep[E_CD_A] > 0.0:
+        change_reset(ep, es, dt, update)
     y2 = z[C_Y2, 0]
     y3 = z[C_Y3, 0]
     # theta8 held: without a velocity sensor (hold_flow), and while the rod stands still,
@@ -398,6 +472,11 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
         kappa[0] = 1.0 - fuse_theta5(es[ES2 + 2], es[ES2 + R_GAMMA2 + 2 * n3],
                                      es[ES3 + 2], es[ES3 + R_GAMMA2 + 2 * n3])
     return 1.0 if update else 0.0
+
+
+def change_resets(es: np.ndarray) -> int:
+    """Change resets of estimator 1 so far (config.estimator.ChangeReset)."""
+    return int(es[S_CD_N])
 
 
 def resets(es: np.ndarray) -> tuple[int, int, int]:

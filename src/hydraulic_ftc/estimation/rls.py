@@ -10,8 +10,13 @@ Euler-discretised at ``dt``:
 * projection: a component at a bound pushing outward is set to 0   (Proj of (7.91))
 * rate limit: each component clipped to ±θ̇_M                      (7.91)
 * θ̂ ← clip(θ̂ + dt·θ̂̇, θ_min, θ_max)
-* Γ ← Γ + dt·(αΓ − ΓφφᵀΓ/n), only if λ_max(Γ) ≤ ρ_M and no rate component was clipped;
-  otherwise Γ is held                                              (7.88), (7.91)
+* Γ ← Γ + dt·(½(AΓ + ΓA) − ΓφφᵀΓ/n), A = diag(α_i), only if λ_max(Γ) ≤ ρ_M and no rate
+  component was clipped; otherwise Γ is held                       (7.88), (7.91)
+  (with all α_i = α this is (7.88)'s αΓ; different α_i are vector forgetting: in
+  information form d(Γ⁻¹)/dt = −½(Γ⁻¹A + AΓ⁻¹) + φφᵀ/n, the information on θ_i fades at α_i,
+  the continuous-time form of the multiple forgetting of Vahidi, Stefanopoulou & Peng 2005,
+  "Recursive least squares with forgetting for online estimation of vehicle mass and road
+  grade", Vehicle System Dynamics 43(1))
 * covariance resetting: if λ_min(Γ) ≤ ρ_l, Γ ← diag(γ0)            (7.90)
 
 (7.90) writes the reset value as ρ·I; here it is Γ(0) = diag(γ0), which is ρ·I when all
@@ -156,8 +161,9 @@ def rls_step(
         Sample period [s].
     nu : float
         Normalisation factor ν ≥ 0 (7.87).
-    alpha : float
-        Forgetting factor α ≥ 0 [1/s] (7.88).
+    alpha : numpy.ndarray
+        ``(n,)`` forgetting factors α_i ≥ 0 [1/s] (7.88): all equal for the thesis's scalar
+        α; entry (i, j) of Γ forgets at (α_i + α_j)/2 (vector forgetting, above).
     rho_max : float
         ρ_M, Γ is only integrated while λ_max(Γ) ≤ ρ_M (7.91); ``inf`` disables.
     rho_min : float
@@ -249,7 +255,8 @@ def rls_step(
         for i in range(n):
             gin = work[gi + i] * inv_nrm
             for j in range(i, n):
-                gij = gamma[i, j] + dt * (alpha * gamma[i, j] - gin * work[gi + j])
+                aij = 0.5 * (alpha[i] + alpha[j])
+                gij = gamma[i, j] + dt * (aij * gamma[i, j] - gin * work[gi + j])
                 gamma[i, j] = gij
                 gamma[j, i] = gij
     else:
