@@ -181,3 +181,12 @@ def test_mass_step_reconverges_within_5_s_on_a_held_out_seed(load_mode):
         times[name] = [e["time_s"] for e in case_metrics(res, sc)["reconvergence"]["mass"]]
     assert all(t is not None and t <= 5.0 for t in times["robust"]), times
     assert times["robust"][0] < times["plain"][0], times  # the up-step
+
+
+def test_estimator_tuning_refuses_a_base_with_vector_forgetting():
+    # the GA tunes the scalar alpha1..3 (table D.13); with alpha_per_parameter in the base
+    # those would silently do nothing
+    from hydraulic_ftc.tuning.problems import EstimatorProblem
+
+    with pytest.raises(ConfigError, match="alpha_per_parameter"):
+        EstimatorProblem(base_estimator="robust").validate()

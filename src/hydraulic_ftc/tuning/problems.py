@@ -519,7 +519,14 @@ class EstimatorProblem:
             raise ConfigError(f"duration must be > 0.5 s, got {self.duration}")
         if self.record_every < 1:
             raise ConfigError("record_every must be >= 1")
-        self.iarc_options(self.base())
+        b = self.base()
+        for sec in ("estimator1", "estimator2", "estimator3"):  # alpha1..3 are tuned
+            if getattr(b, sec).alpha_per_parameter is not None:
+                raise ConfigError(
+                    f"base estimator {self.base_estimator!r}: {sec}.alpha_per_parameter is set, "
+                    f"so the tuned {sec}.alpha would have no effect; use a base without it "
+                    "(e.g. cutoff_4hz)")
+        self.iarc_options(b)
         _context(*self._ctx_key())
 
     def _ctx_key(self):
