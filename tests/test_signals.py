@@ -157,3 +157,36 @@ def test_terminate_pool_unregisters_the_pools_exit_wakeup():
     assert manager in cfp._threads_wakeups
     terminate_pool(ex)
     assert manager not in cfp._threads_wakeups
+
+
+def test_exit_does_not_wait_for_a_manager_stuck_on_a_half_sent_result(tmp_path):
+    """CI saw `hftc campaign` print its clean-up message after SIGTERM and then not exit: a
+    worker terminated while sending its result leaves the pool's manager thread in recv() of
+    a message that never completes (the parent holds the pipe's write end, so no EOF), and
+    the interpreter joins that non-daemon thread at exit. Reproduced here without timing: a
+    length header for 1000 bytes and 3 bytes of them written into the result pipe by hand.
+    Without the fix in terminate_pool the child process never exits."""
+    script = tmp_path / "stuck.py"
+    script.write_text(
+        "import os, struct, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from hydraulic_ftc.interrupts import terminate_pool\n"
+        "ex = ProcessPoolExecutor(max_workers=1)\n"
+        "ex.submit(int, 1).result()\n"
+        "manager = ex._executor_manager_thread\n"
+        "os.write(ex._result_queue._writer.fileno(), struct.pack('!i', 1000) + b'abc')\n"
+        "time.sleep(0.5)\n"
+        "terminate_pool(ex)\n"
+        "print('stuck' if manager.is_alive() else 'free', flush=True)\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(SRC)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail("the interpreter waited for the stuck manager thread at exit")
+    assert out.strip() == "stuck", (out, err)  # the situation was reproduced
+    assert proc.returncode == 0, err

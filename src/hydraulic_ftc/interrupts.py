@@ -88,6 +88,10 @@ def terminate_pool(ex) -> None:
             p.terminate()
         except Exception:  # noqa: BLE001 - already gone
             pass
+    try:  # queued calls are dropped: the exit must not wait for its feeder thread
+        ex._call_queue.cancel_join_thread()
+    except Exception:  # noqa: BLE001 - no such queue (another CPython), already closed
+        pass
     try:
         ex.shutdown(wait=False, cancel_futures=True)
     except Exception:  # noqa: BLE001
@@ -104,6 +108,15 @@ def terminate_pool(ex) -> None:
     # hook does not write to its closed wake-up pipe (an OSError traceback at exit)
     if manager is not None:
         manager.join(timeout=10)
+        if manager.is_alive():
+            # A worker terminated while it was sending its result leaves the manager thread
+            # in recv() of a message that will never complete (the parent holds the pipe's
+            # write end too, so no EOF comes). The thread is not a daemon: the interpreter's
+            # exit would join it for ever (CI saw `hftc campaign` hang after SIGTERM, its
+            # clean-up message already printed). Nothing is left for it to do: let the exit
+            # skip it (CPython 3.11 joins the threads whose locks are in _shutdown_locks).
+            with threading._shutdown_locks_lock:
+                threading._shutdown_locks.discard(getattr(manager, "_tstate_lock", None))
     try:
         from concurrent.futures import process as _cfp
 
