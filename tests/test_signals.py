@@ -33,12 +33,15 @@ def _warm_kernel_cache():
     warm_kernel()
 
 
-def _start(args, cwd, **env):
-    e = dict(os.environ, PYTHONPATH=os.pathsep.join(
+def _env(**env):
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(SRC)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]),
         **env)
+
+
+def _start(args, cwd, **env):
     return subprocess.Popen([sys.executable, "-c", "from hydraulic_ftc.cli import app; app()",
-                             *map(str, args)], cwd=cwd, env=e, stdout=subprocess.PIPE,
+                             *map(str, args)], cwd=cwd, env=_env(**env), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -178,9 +181,7 @@ def test_exit_does_not_wait_for_a_manager_stuck_on_a_half_sent_result(tmp_path):
         "time.sleep(0.5)\n"
         "terminate_pool(ex)\n"
         "print('stuck' if manager.is_alive() else 'free', flush=True)\n")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(SRC)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-    proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, str(script)], env=_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         out, err = proc.communicate(timeout=WAIT_S)

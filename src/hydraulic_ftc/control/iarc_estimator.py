@@ -56,6 +56,7 @@ from hydraulic_ftc.dsp import lag_factor
 from hydraulic_ftc.estimation.filters import butter_svf, svf_bank_step
 from hydraulic_ftc.estimation.rls import (
     FLAG_RATE_LIMITED,
+    INFO_FLAGS,
     INFO_RESETS,
     INFO_SIZE,
     fuse_theta5,
@@ -323,7 +324,8 @@ def change_reset(ep, es, dt, update):
     definite, the information on the other parameters is kept) and m <- theta_hat; then no
     further reset is taken for the hold time (counted in time, m follows theta_hat meanwhile).
     """
-    if (es[ES1 + R_INFO1 + 1:ES1 + R_INFO1 + 2].view(np.int64)[0] & FLAG_RATE_LIMITED) != 0:
+    flags = es[ES1 + R_INFO1 + INFO_FLAGS:ES1 + R_INFO1 + INFO_FLAGS + 1].view(np.int64)[0]
+    if flags & FLAG_RATE_LIMITED:
         es[S_CD_H] = ep[E_CD_HOLD]  # a rate limit binds (7.91): a transient, not evidence
     if es[S_CD_H] > 0.0 or not update:
         es[S_CD_H] -= dt
