@@ -1,5 +1,8 @@
 """The damping mass floor of the IARC law (IarcSettings.damping_mass_floor_kg; off by default).
 
+Here on the `robust` gains without their own mass schedule (Gains.mass_schedule, whose floor
+fades out by 250 kg; tests/test_mass_schedule.py): this setting is the k1-rate floor alone.
+
 Why it exists (docs/robustness.md "What is still open"): in the backstepping law (7.15)-(7.17)
 the velocity-error damping is theta1_hat k1 + k2; with the 25 kg of `no_mass_emulation` it
 falls from ~133 to ~3.5 kN s/m and the force loop's lag error reaches the position ~7x more.
@@ -17,6 +20,7 @@ import pytest
 
 import hydraulic_ftc as hf
 from hydraulic_ftc.config import load_bench, plant_params
+from hydraulic_ftc.config.iarc import load_gains
 from hydraulic_ftc.config.presets import iarc_settings
 from hydraulic_ftc.config.scenario import load_scenario
 from hydraulic_ftc.control import iarc as law
@@ -25,11 +29,14 @@ from hydraulic_ftc.control.settings import iarc_options
 ARGS = (0.0102, 0.049, 80e5, 100e5, 180e5, 1e5, np.array([0.01, 0.05, 0.2, 0.0]))
 
 
+def _fixed_gains(**update):
+    """`robust` without its mass schedule (tests/test_mass_schedule.py covers that one)."""
+    return load_gains("robust").model_copy(update={"mass_schedule": None, **update})
+
+
 def _lp(floor: float, k2: float | None = None):
-    s = iarc_settings(gains="robust")
-    s = s.model_copy(update={"damping_mass_floor_kg": floor})
-    if k2 is not None:
-        s = s.model_copy(update={"gains": s.gains.model_copy(update={"k2_ns_m": k2})})
+    g = _fixed_gains() if k2 is None else _fixed_gains(k2_ns_m=k2)
+    s = iarc_settings(gains=g).model_copy(update={"damping_mass_floor_kg": floor})
     return law.law_params(s, plant_params(load_bench()))
 
 
@@ -88,7 +95,7 @@ def test_the_floor_stiffens_the_loop_without_the_mass():
     """no_mass_emulation, sine, 20 s, emulated load, noise (campaign seed): measured over
     50 s 0.094 mm without the floor and 0.048 mm with 4500 kg (docs/robustness.md)."""
     def rms(floor):
-        opt = iarc_options()
+        opt = iarc_options(gains=_fixed_gains())
         opt = dataclasses.replace(opt, settings=opt.settings.model_copy(
             update={"damping_mass_floor_kg": floor}))
         sc = load_scenario("no_mass_emulation")

@@ -7,6 +7,7 @@ applied in the files (``k1 = 76.5 * 0.05`` is stored as 3.825).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -28,6 +29,35 @@ class _Strict(BaseModel):
     model_config = STRICT  # no string conversion, no NaN / infinity (config.bench)
 
 
+class MassSchedule(_Strict):
+    """Gains scheduled on the mass estimate theta1_hat (beyond the thesis; docs/iarc.md
+    "Gains scheduled on the mass estimate"). Part of a gain set: the values belong to it."""
+
+    damping_floor_kg: float = Field(
+        default=0.0, ge=0, le=1e5, allow_inf_nan=False,
+        description="below this mass estimate the velocity gain k2 grows by "
+                    "damping_floor_rate_1_s x (floor - theta1_hat) [kg]; 0: off")
+    damping_floor_rate_1_s: float | None = Field(
+        default=None, gt=0, le=1e4, allow_inf_nan=False,
+        description="damping added per kg below the floor [N s/m per kg = 1/s]; None: k1 "
+                    "(the damping theta1 k1 + k2 of a floor-kg load is kept)")
+    k_scale_light_1_m: float = Field(
+        default=0.0, ge=0, le=1e6, allow_inf_nan=False,
+        description="k_scale of (7.118) at a mass estimate <= light_mass_kg; 0: off")
+    light_mass_kg: float = Field(default=3500.0, ge=0, allow_inf_nan=False,
+                                 description="at and below: k_scale_light_1_m [kg]")
+    full_mass_kg: float = Field(default=5000.0, ge=0, allow_inf_nan=False,
+                                description="at and above: the gains' k_scale [kg]; between, "
+                                            "1/k_scale is interpolated linearly")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.light_mass_kg < self.full_mass_kg:
+            raise ValueError(f"light_mass_kg ({self.light_mass_kg}) must be below "
+                             f"full_mass_kg ({self.full_mass_kg})")
+        return self
+
+
 class Gains(_Strict):
     """Linear gains k1..k3, the z2 scaling k_scale (7.118) and the robust-term widths."""
 
@@ -44,6 +74,9 @@ class Gains(_Strict):
     acceleration_estimate: Literal["model", "none"] | None = Field(
         default=None, description="the law form these gains are for (IarcSettings."
                                   "acceleration_estimate); None: the thesis's 'model'")
+    mass_schedule: MassSchedule | None = Field(
+        default=None, description="gains scheduled on the mass estimate; None: fixed gains "
+                                  "(the thesis)")
     source: str = ""
 
 
@@ -132,8 +165,9 @@ class IarcSettings(_Strict):
     damping_mass_floor_kg: float = Field(
         default=0.0, ge=0, le=1e5, allow_inf_nan=False,
         description="below this mass estimate the velocity gain k2 grows by k1 (floor - "
-                    "theta1_hat) [kg]; 0: off, as in the thesis (docs/iarc.md 'Damping mass "
-                    "floor'; tried for no_mass_emulation, not the default)")
+                    "theta1_hat) [kg]; 0: off (then the gain set's mass_schedule, if any, "
+                    "applies); > 0 replaces the gain set's floor (docs/iarc.md 'Damping mass "
+                    "floor')")
     valve_leakage_model: bool = Field(
         default=True,
         description="the test valve's laminar leakage (C.2.1, bench test_valve.leakage_l_min) "

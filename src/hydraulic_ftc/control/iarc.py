@@ -47,15 +47,23 @@ LAW_PARAMS = Layout("iarc_law_params", [
     Field("dp_min", 1, "Pa", "pressure-drop floor of the valve inversion"),
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
     Field("acc_model", 1, "flag", "1: x2_dot of (7.35) from the model (7.44); 0: taken as 0"),
-    Field("m_floor", 1, "kg", "damping mass floor: k2 + k1 max(0, m_floor - theta1_hat) "
-          "replaces k2 (IarcSettings.damping_mass_floor_kg); 0: off (the thesis)"),
+    Field("m_floor", 1, "kg", "damping mass floor: k2 + c_floor max(0, m_floor - theta1_hat) "
+          "replaces k2 (IarcSettings.damping_mass_floor_kg or Gains.mass_schedule); 0: off "
+          "(the thesis)"),
+    Field("c_floor", 1, "1/s", "damping added per kg below m_floor "
+          "(Gains.mass_schedule; k1 by default)"),
+    Field("ks_light", 1, "1/m", "k_scale at a light mass estimate "
+          "(Gains.mass_schedule); 0: k_scale at every mass (the thesis)"),
+    Field("ks_m_lo", 1, "kg", "at and below this theta1_hat the light k_scale applies"),
+    Field("ks_m_hi", 1, "kg", "at and above this theta1_hat k_scale applies; between, the "
+          "coupling 1/k_scale is interpolated linearly"),
     Field("kleak", 1, "m3/(s Pa)", "test valve's laminar leakage per land (C.2.1) in the valve "
           "model of the law (7.56)-(7.58) and the estimator (7.71)-(7.72); 0: left out (the "
           "thesis)"),
 ])
 (IP_K1, IP_K2, IP_K3, IP_KSCALE, IP_EPS2, IP_EPS3, IP_H2, IP_H3, IP_KC, IP_A1, IP_A2, IP_V01,
- IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL, IP_MFLOOR,
- IP_KLEAK) = (LAW_PARAMS.offset(n) for n in LAW_PARAMS.names())
+ IP_V02, IP_KQ, IP_DP_MIN, IP_DP_TR, IP_ACC_MODEL, IP_MFLOOR, IP_CFLOOR, IP_KS_LIGHT,
+ IP_KS_MLO, IP_KS_MHI, IP_KLEAK) = (LAW_PARAMS.offset(n) for n in LAW_PARAMS.names())
 N_IP = LAW_PARAMS.size
 
 # --- outputs of one law evaluation (scratch, shown as diagnostics) ------------------------
@@ -123,7 +131,19 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_DP_TR] = p[ix.DP_TR]
     cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
     cp[IP_KLEAK] = p[ix.KLEAK_T] if settings.valve_leakage_model else 0.0
+    # the mass schedule of the gain set (beyond the thesis; off when None); a floor in the
+    # settings (damping_mass_floor_kg > 0) replaces the gain set's, with the rate k1
+    ms = g.mass_schedule
     cp[IP_MFLOOR] = settings.damping_mass_floor_kg
+    cp[IP_CFLOOR] = g.k1_1_s
+    cp[IP_KS_MLO], cp[IP_KS_MHI] = 0.0, 1.0
+    if ms is not None:
+        if settings.damping_mass_floor_kg == 0.0:
+            cp[IP_MFLOOR] = ms.damping_floor_kg
+            if ms.damping_floor_rate_1_s is not None:
+                cp[IP_CFLOOR] = ms.damping_floor_rate_1_s
+        cp[IP_KS_LIGHT] = ms.k_scale_light_1_m
+        cp[IP_KS_MLO], cp[IP_KS_MHI] = ms.light_mass_kg, ms.full_mass_kg
     return cp
 
 
@@ -140,11 +160,20 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     k1, k2, k3 = lp[IP_K1], lp[IP_K2], lp[IP_K3]
     # damping mass floor (beyond the thesis, off by default; IarcSettings.
     # damping_mass_floor_kg): below m_floor the velocity-error gain grows by
-    # k1 (m_floor - theta1_hat), keeping the damping theta1_hat k1 + k2 of an m_floor load
+    # c_floor (m_floor - theta1_hat); with c_floor = k1 that keeps the damping
+    # theta1_hat k1 + k2 of an m_floor load
     dk2_dth1 = 0.0
     if th[0] < lp[IP_MFLOOR]:
-        k2 = k2 + k1 * (lp[IP_MFLOOR] - th[0])
-        dk2_dth1 = -k1
+        k2 = k2 + lp[IP_CFLOOR] * (lp[IP_MFLOOR] - th[0])
+        dk2_dth1 = -lp[IP_CFLOOR]
+    # z2 coupling of (7.118) scheduled on the mass estimate (beyond the thesis, off by
+    # default; Gains.mass_schedule). It acts only in the last step, which is
+    # not differentiated, so no d/d theta1 term enters (7.35).
+    inv_ks = 1.0 / lp[IP_KSCALE]
+    if lp[IP_KS_LIGHT] > 0.0 and th[0] < lp[IP_KS_MHI]:
+        w = (th[0] - lp[IP_KS_MLO]) / (lp[IP_KS_MHI] - lp[IP_KS_MLO])
+        w = min(max(w, 0.0), 1.0)
+        inv_ks = w * inv_ks + (1.0 - w) / lp[IP_KS_LIGHT]
     h2, h3 = lp[IP_H2], lp[IP_H3]
     eps2, eps3 = lp[IP_EPS2], lp[IP_EPS3]
     a1, a2 = lp[IP_A1], lp[IP_A2]
@@ -178,7 +207,7 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     dalpha2c = da_dx1 * x2 + da_dx2 * x2dot_hat + da_dth + da_dt  # (7.35)
     a1v1 = a1 / v1
     a2v2 = a2 / v2
-    q_la = ((a1 * a1v1 + a2 * a2v2) * x2 - z2 / lp[IP_KSCALE] + a1v1 * th[5] + a2v2 * th[6]
+    q_la = ((a1 * a1v1 + a2 * a2v2) * x2 - z2 * inv_ks + a1v1 * th[5] + a2v2 * th[6]
             + th[4] * dalpha2c)  # (7.118)
     q_l = q_la - k3 * z3 - h3 * math.tanh(h3 * z3 / eps3)  # (7.46), (7.48), (7.53)
     # (7.56)-(7.58): invert the valve with the flow-direction case
