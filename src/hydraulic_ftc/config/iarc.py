@@ -7,7 +7,6 @@ applied in the files (``k1 = 76.5 * 0.05`` is stored as 3.825).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Literal
 
