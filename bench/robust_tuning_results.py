@@ -83,6 +83,55 @@ def conditions() -> dict:
     return out
 
 
+LIGHT_MASSES_KG = (0.0, 250.0, 500.0, 1000.0, 1500.0, 2000.0, 3000.0, 4000.0, 6500.0)
+LIGHT_SEEDS = (31, 41)  # the mass schedule was chosen on 31 (sine); 41 and the pulse judge it
+
+
+def _light_run(args) -> float:
+    """RMS [mm] after 10 s of a 30 s run: a real inertia of ``mass`` kg on the bench's own
+    moving mass (no_mass_emulation with the emulated mass set; ideal load)."""
+    import numpy as np
+
+    import hydraulic_ftc as hf
+    from hydraulic_ftc.config.iarc import load_gains
+    from hydraulic_ftc.config.scenario import load_scenario
+    from hydraulic_ftc.control.settings import iarc_options
+
+    mass, trajectory, seed, scheduled = args
+    sc = load_scenario("no_mass_emulation").model_copy(update={"load_mode": "ideal",
+                                                               "seed": seed})
+    sig = sc.signals.model_copy(update={"emulated_mass_kg": sc.signals.emulated_mass_kg
+                                        .model_copy(update={"value": mass})})
+    sc = sc.model_copy(update={"signals": sig})
+    g = load_gains(GAINS)
+    if not scheduled:
+        g = g.model_copy(update={"mass_schedule": None})
+    r = hf.simulate(trajectory=trajectory, duration=30.0, controller="iarc", scenario=sc,
+                    iarc=iarc_options(gains=g))
+    late = r["t"] > 10.0
+    e = (r["x_ref"] - r["x"])[late]
+    return round(1e3 * float(np.sqrt(np.mean(e ** 2))), 4)
+
+
+def light_inertia(workers: int | None) -> dict:
+    """The default gains with and without their mass schedule (Gains.mass_schedule) on a
+    real inertia of 0-6.5 t (docs/robustness.md "Gains scheduled on the mass estimate")."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(m, tr, s, sch) for sch in (False, True) for tr in ("sine", "pulse")
+            for s in LIGHT_SEEDS for m in LIGHT_MASSES_KG]
+    with ProcessPoolExecutor(workers or 2) as ex:
+        rms = list(ex.map(_light_run, jobs))
+    out: dict = {"what": "RMS position error [mm] after 10 s of 30 s, real inertia on the "
+                         "bench's moving mass, ideal load; keys: gains / trajectory / seed "
+                         "/ added mass [kg]",
+                 "chosen_on": "seed 31, sine"}
+    for (m, tr, s, sch), v in zip(jobs, rms):
+        key = GAINS if sch else f"{GAINS} without mass_schedule"
+        out.setdefault(key, {}).setdefault(tr, {}).setdefault(str(s), {})[str(int(m))] = v
+    return out
+
+
 def main() -> None:
     from bench_simulator import machine, merge_results
 
@@ -105,6 +154,7 @@ def main() -> None:
                        "best_cost_mm": 1e3 * s["best"]["cost"],
                        "cost": s.get("cost"), "folder": "bench/tuning/ga_gains_robust_none"}
     entry["tuning_conditions_rms_mm"] = conditions()
+    entry["light_inertia"] = light_inertia(workers)
     for mode in MODES:
         r = run_mode(mode, workers)
         entry[mode] = {"wall_s": round(r["wall_s"], 1), "report": r["report"],
