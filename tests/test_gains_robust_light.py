@@ -1,7 +1,8 @@
 """The `robust_light` gain preset (not the default): robust GA with light real inertias.
 
-docs/robustness.md "What is still open": the default gains `robust` limit-cycle at 15-19 Hz
-with a real 1-2 t inertia (measured 2.70 mm at 1.5 t, valve saturated 39 %). `robust_light`
+docs/robustness.md "What is still open before the schedule": the `robust` gains without
+their mass schedule (fixed gains, as the GA made them) limit-cycle at 15-19 Hz with a real
+1-2 t inertia (measured 2.70 mm at 1.5 t, valve saturated 39 %). `robust_light`
 was tuned with tuning.problems.LIGHT_LOAD_CONDITIONS (25 kg, 1.5 t, 3 t, noise seeds 109-111,
 the optimisation trajectory); judged here on the sine and seed 31, which it did not see.
 """

@@ -761,8 +761,9 @@ ROBUST_CONDITIONS: tuple[RobustCondition, ...] = (
     RobustCondition("ideal stiff/fast +1 ms", "ideal", 108, _STIFF_FAST),
 )
 # real inertias the default conditions leave out (not used by default): the bench alone
-# (25 kg, the `no_mass_emulation` fault), and 1.5 t / 3 t, where today's default gains
-# limit-cycle (1.5 t) or are marginal (docs/robustness.md "What is still open")
+# (25 kg, the `no_mass_emulation` fault), and 1.5 t / 3 t, where the fixed `robust` gains
+# (without their mass schedule) limit-cycle (1.5 t) or are marginal (docs/robustness.md
+# "What is still open before the schedule")
 LIGHT_LOAD_CONDITIONS: tuple[RobustCondition, ...] = (
     RobustCondition("ideal 25 kg", "ideal", 109, emulated_mass_kg=0.0),
     RobustCondition("ideal 1.5 t", "ideal", 110, emulated_mass_kg=1500.0),
