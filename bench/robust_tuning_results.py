@@ -126,7 +126,7 @@ def light_inertia(workers: int | None) -> dict:
                          "bench's moving mass, ideal load; keys: gains / trajectory / seed "
                          "/ added mass [kg]",
                  "chosen_on": "seed 31, sine"}
-    for (m, tr, s, sch), v in zip(jobs, rms):
+    for (m, tr, s, sch), v in zip(jobs, rms, strict=True):
         key = GAINS if sch else f"{GAINS} without mass_schedule"
         out.setdefault(key, {}).setdefault(tr, {}).setdefault(str(s), {})[str(int(m))] = v
     return out
