@@ -25,8 +25,8 @@ from hydraulic_ftc.config.presets import iarc_settings
 from hydraulic_ftc.config.scenario import load_scenario
 from hydraulic_ftc.control import iarc as law
 from hydraulic_ftc.control.settings import iarc_options
-
-ARGS = (0.0102, 0.049, 80e5, 100e5, 180e5, 1e5, np.array([0.01, 0.05, 0.2, 0.0]))
+from law_probe import evaluate as _eval
+from law_probe import theta1_rate_term
 
 
 def _fixed_gains(**update):
@@ -39,12 +39,6 @@ def _lp(floor: float, k2: float | None = None):
     s = iarc_settings(gains=g).model_copy(update={"damping_mass_floor_kg": floor})
     return law.law_params(s, plant_params(load_bench()))
 
-
-def _eval(lp, theta1, dth=None):
-    th = np.array([theta1, 16500.0, 120.0, 0.0, 1 / 7e8, 0.0, 0.0])
-    out = np.zeros(law.N_LO)
-    u = law.iarc_law(lp, th, np.zeros(7) if dth is None else dth, *ARGS, out)
-    return u, out
 
 
 def test_off_by_default_and_inactive_above_the_floor():
@@ -69,25 +63,11 @@ def test_below_the_floor_k2_grows_by_k1_times_the_missing_mass():
 def test_the_theta1_rate_term_is_the_derivative_of_alpha2():
     """(7.35), (7.41): dalpha2c carries d alpha2 / d theta1 x theta1_dot; with the floor alpha2
     depends on theta1 also through k2. Checked against a central difference of alpha2."""
-    lp = _lp(4500.0)
-    theta1, h = 300.0, 1e-3
-    _, o_p = _eval(lp, theta1 + h)
-    _, o_m = _eval(lp, theta1 - h)
-    fd = (o_p[law.LO_ALPHA2] - o_m[law.LO_ALPHA2]) / (2 * h)
-    dth = np.zeros(7)
-    dth[0] = 1.0
-    _, o1 = _eval(lp, theta1, dth)
-    _, o0 = _eval(lp, theta1)
-    analytic = o1[law.LO_DALPHA2C] - o0[law.LO_DALPHA2C]
+    analytic, fd = theta1_rate_term(_lp(4500.0), 300.0)
     assert analytic == pytest.approx(fd, rel=1e-6)
     # and without the floor it is the thesis's term, d alpha2 / d theta1 = dx2eq
-    lp0 = _lp(0.0)
-    _, q_p = _eval(lp0, theta1 + h)
-    _, q_m = _eval(lp0, theta1 - h)
-    _, q1 = _eval(lp0, theta1, dth)
-    _, q0 = _eval(lp0, theta1)
-    fd0 = (q_p[law.LO_ALPHA2] - q_m[law.LO_ALPHA2]) / (2 * h)
-    assert q1[law.LO_DALPHA2C] - q0[law.LO_DALPHA2C] == pytest.approx(fd0, rel=1e-6)
+    analytic0, fd0 = theta1_rate_term(_lp(0.0), 300.0)
+    assert analytic0 == pytest.approx(fd0, rel=1e-6)
     assert abs(analytic - fd0) > 1e-3 * abs(fd0)  # the floor's term is not negligible here
 
 

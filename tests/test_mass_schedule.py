@@ -22,8 +22,9 @@ from hydraulic_ftc.config.presets import iarc_settings
 from hydraulic_ftc.config.scenario import load_scenario
 from hydraulic_ftc.control import iarc as law
 from hydraulic_ftc.control.settings import iarc_options
+from law_probe import evaluate as _eval
+from law_probe import theta1_rate_term
 
-ARGS = (0.0102, 0.049, 80e5, 100e5, 180e5, 1e5, np.array([0.01, 0.05, 0.2, 0.0]))
 P = plant_params(load_bench())
 
 
@@ -31,12 +32,6 @@ def _lp(gains: Gains):
     s = iarc_settings(gains=gains)
     return law.law_params(s, P)
 
-
-def _eval(lp, theta1, dth=None):
-    th = np.array([theta1, 16500.0, 120.0, 0.0, 1 / 7e8, 0.0, 0.0])
-    out = np.zeros(law.N_LO)
-    u = law.iarc_law(lp, th, np.zeros(7) if dth is None else dth, *ARGS, out)
-    return u, out
 
 
 def _fixed(**update) -> Gains:
@@ -91,16 +86,11 @@ def test_below_the_floor_k2_grows_by_the_rate_times_the_missing_mass():
 def test_the_theta1_rate_term_is_the_derivative_of_alpha2_below_the_floor():
     """(7.35), (7.41): with the floor alpha2 depends on theta1 also through k2; the coupling
     schedule acts after the last differentiated step and adds no term."""
-    lp = _lp(load_gains("robust"))
-    theta1, h = 200.0, 1e-3
-    _, o_p = _eval(lp, theta1 + h)
-    _, o_m = _eval(lp, theta1 - h)
-    fd = (o_p[law.LO_ALPHA2] - o_m[law.LO_ALPHA2]) / (2 * h)
-    dth = np.zeros(7)
-    dth[0] = 1.0
-    _, o1 = _eval(lp, theta1, dth)
-    _, o0 = _eval(lp, theta1)
-    assert o1[law.LO_DALPHA2C] - o0[law.LO_DALPHA2C] == pytest.approx(fd, rel=1e-6)
+    analytic, fd = theta1_rate_term(_lp(load_gains("robust")), 200.0)
+    assert analytic == pytest.approx(fd, rel=1e-6)
+    # below the floor the term differs from the fixed law's (the floor's part is not small)
+    fixed, _ = theta1_rate_term(_lp(_fixed()), 200.0)
+    assert abs(analytic - fixed) > 1e-3 * abs(fixed)
 
 
 def _real_inertia(mass_kg, gains, seed, trajectory="sine", seconds=14.0):
