@@ -159,17 +159,21 @@ def test_bad_settings_name_the_field(tmp_path):
         load_estimator(bad)
 
 
-@pytest.mark.parametrize("load_mode", ["force_controller", "ideal"])
-def test_mass_step_reconverges_within_5_s_on_a_held_out_seed(load_mode):
+@pytest.mark.parametrize("seed,load_mode,faster_than_plain", [
+    (14, "force_controller", True), (14, "ideal", True), (17, "ideal", False)])
+def test_mass_step_reconverges_within_5_s_on_a_held_out_seed(seed, load_mode,
+                                                              faster_than_plain):
     # issue 10 item 6: after the +-2000 kg steps of mass_step (sine) the estimate is inside
-    # the campaign's band (5 % of the change, 2 s hold) within 5 s. Seed 14 was not used to
-    # choose the settings (seeds 2-11 were); the same preset without the change reset and
-    # the vector forgetting is slower there.
+    # the campaign's band (5 % of the change, 2 s hold) within 5 s. Seeds 14 and 17 were not
+    # used to choose the settings (seeds 2-11 were); the same preset without the change reset
+    # and the vector forgetting is slower on seed 14 (on 17, ideal, it is not: 3.22 against
+    # 3.66 s up, but 4.71 against 1.49 s down). Seed 17, ideal load: 6.43 s up with the
+    # reset's 1 s hold, 3.66 s with 2 s (measured; the preset's header).
     import hydraulic_ftc as hf
     from hydraulic_ftc.analysis.campaign import CampaignOptions, case_metrics, iarc_options
     from hydraulic_ftc.config.scenario import load_scenario
 
-    sc = load_scenario("mass_step").model_copy(update={"seed": 14, "load_mode": load_mode})
+    sc = load_scenario("mass_step").model_copy(update={"seed": seed, "load_mode": load_mode})
     robust = estimator_preset("robust")
     plain = robust.model_copy(update={
         "change_reset": None,
@@ -180,7 +184,8 @@ def test_mass_step_reconverges_within_5_s_on_a_held_out_seed(load_mode):
                           iarc=iarc_options(CampaignOptions(estimator=s)))
         times[name] = [e["time_s"] for e in case_metrics(res, sc)["reconvergence"]["mass"]]
     assert all(t is not None and t <= 5.0 for t in times["robust"]), times
-    assert times["robust"][0] < times["plain"][0], times  # the up-step
+    if faster_than_plain:
+        assert times["robust"][0] < times["plain"][0], times  # the up-step
 
 
 def test_estimator_tuning_refuses_a_base_with_vector_forgetting():
