@@ -169,11 +169,12 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     # z2 coupling of (7.118) scheduled on the mass estimate (beyond the thesis, off by
     # default; Gains.mass_schedule). It acts only in the last step, which is
     # not differentiated, so no d/d theta1 term enters (7.35).
-    inv_ks = 1.0 / lp[IP_KSCALE]
+    # (unscheduled, the division is the thesis's z2 / k_scale, bit for bit)
+    k_scale = lp[IP_KSCALE]
     if lp[IP_KS_LIGHT] > 0.0 and th[0] < lp[IP_KS_MHI]:
         w = (th[0] - lp[IP_KS_MLO]) / (lp[IP_KS_MHI] - lp[IP_KS_MLO])
         w = min(max(w, 0.0), 1.0)
-        inv_ks = w * inv_ks + (1.0 - w) / lp[IP_KS_LIGHT]
+        k_scale = 1.0 / (w / k_scale + (1.0 - w) / lp[IP_KS_LIGHT])
     h2, h3 = lp[IP_H2], lp[IP_H3]
     eps2, eps3 = lp[IP_EPS2], lp[IP_EPS3]
     a1, a2 = lp[IP_A1], lp[IP_A2]
@@ -207,7 +208,7 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     dalpha2c = da_dx1 * x2 + da_dx2 * x2dot_hat + da_dth + da_dt  # (7.35)
     a1v1 = a1 / v1
     a2v2 = a2 / v2
-    q_la = ((a1 * a1v1 + a2 * a2v2) * x2 - z2 * inv_ks + a1v1 * th[5] + a2v2 * th[6]
+    q_la = ((a1 * a1v1 + a2 * a2v2) * x2 - z2 / k_scale + a1v1 * th[5] + a2v2 * th[6]
             + th[4] * dalpha2c)  # (7.118)
     q_l = q_la - k3 * z3 - h3 * math.tanh(h3 * z3 / eps3)  # (7.46), (7.48), (7.53)
     # (7.56)-(7.58): invert the valve with the flow-direction case
