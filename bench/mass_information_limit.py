@@ -123,7 +123,7 @@ def main() -> None:
     t_start = time.perf_counter()
     steps, kc, gate, sig_f, duration = _setting()
     rng = np.random.default_rng(0)
-    entry: dict = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+    entry: dict = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
                    "machine": machine(), "sigma_F_N": round(sig_f, 1), "draws": draws,
                    "band_kg": 100.0, "hold_s": 2.0, "target_s": 5.0,
                    "command": "PYTHONPATH=src python bench/mass_information_limit.py",
