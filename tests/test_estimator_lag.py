@@ -56,7 +56,7 @@ def _mass_estimate(match: bool, seconds: float = 40.0) -> float:
         y[ix.Y_POS], y[ix.Y_VEL], y[ix.Y_P1], y[ix.Y_P2] = x, v, p1m, p2
         if k == 0:
             est.init_state(ep, es, ew, y, lp)
-        est.step(ep, es, ew, y, 0.0, lp, DT, th, dth, eps, np.ones(1), 0.0)
+        est.step(ep, es, ew, y, 0.0, lp, DT, th, dth, eps, np.ones(1), 0.0, 0.0)
     return float(th[0]), tau
 
 

@@ -59,7 +59,7 @@ def _hold_at_rest(settings, seconds=2.0, u=-0.02, p1=80e5, p2=100e5, ps=180e5, p
     th, dth, eps = np.zeros(7), np.zeros(7), np.zeros(3)
     hist, gate = [], []
     for _ in range(int(round(seconds / DT))):
-        gate.append(est.step(ep, es, ew, y, u, lp, DT, th, dth, eps, np.ones(1), 0.0))
+        gate.append(est.step(ep, es, ew, y, u, lp, DT, th, dth, eps, np.ones(1), 0.0, 0.0))
         hist.append(th.copy())
     q1, q2 = valve_flows(u, p1, p2, ps, pt, p[ix.KQ_T], p[ix.DP_TR])
     assert s.valve_leakage_model  # the default: the valve's own leakage is in its model

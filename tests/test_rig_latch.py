@@ -317,7 +317,11 @@ def test_runtime_recording_replays_bit_for_bit_through_the_controller_api(ctrl):
     r = np.ascontiguousarray(np.column_stack([d[n] for n in ix.REF_NAMES]))
     sch = np.ascontiguousarray(np.column_stack([d["m_emu"], d["b_emu"], d["fc_emu"]]))
     u = np.zeros((len(rows), 2))
+    disturbed = (d["health"].astype(np.int64) & 0b110) != 0  # bench watchdog or stall
+    assert disturbed[rows].any()  # the start: the valves were shut while armed
     for j, k in enumerate(rows):
+        if disturbed[k]:  # the runtime's estimator pause (docs/rig.md), through the API
+            api.pause_estimation(params, state, st.disturbance.estimator_pause_s)
         u[j] = api.step(params, state, y[k], r[k], sched=sch[k])[0]
     np.testing.assert_array_equal(u[:, 0], d["u_t_cmd"][rows])
     np.testing.assert_array_equal(u[:, 1], d["u_l_cmd"][rows])

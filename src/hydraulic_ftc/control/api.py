@@ -39,7 +39,7 @@ from hydraulic_ftc.control import iarc_estimator as est
 from hydraulic_ftc.control import state_observer as obs
 from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.control.baseline import BaselineGains, baseline_params
-from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, control_step
+from hydraulic_ftc.control.dispatch import CONTROLLER_IDS, control_step, controller_pause_estimation
 from hydraulic_ftc.control.iarc import law_params
 from hydraulic_ftc.control.layout import Layout
 from hydraulic_ftc.control.settings import IarcOptions
@@ -414,6 +414,18 @@ def trip(state: State, reason: int, channel: int = -1) -> int:
     return int(sv.trip(state.ss, int(reason), int(channel)))
 
 
+def pause_estimation(params: Params, state: State, seconds: float) -> None:
+    """Hold the IARC's estimates for ``seconds`` from the next step on (the filters run on;
+    a longer pause already set is kept). For a driver that knows the measurements just now
+    do not describe the plant the model describes: a gap in them, or valves closed by a
+    watchdog while the law commands them (docs/rig.md "Estimator pause"). No effect on the
+    other controllers."""
+    s = float(seconds)
+    if not (math.isfinite(s) and s >= 0.0):
+        raise ConfigError(f"pause_estimation: seconds must be finite and >= 0, got {seconds!r}")
+    controller_pause_estimation(params.ctrl_id, state.cs, s)
+
+
 def warmup(params: Params, n: int = 3) -> None:
     """Load the compiled step and touch its code and data before a real-time loop starts.
 
@@ -445,6 +457,9 @@ class Controller:
 
     def reset(self) -> None:
         reset(self.state)
+
+    def pause_estimation(self, seconds: float) -> None:
+        pause_estimation(self.params, self.state, seconds)
 
     def warmup(self, n: int = 3) -> None:
         warmup(self.params, n)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from numba import njit, types
 
 from hydraulic_ftc.control.baseline import baseline_step, open_loop_step
-from hydraulic_ftc.control.iarc_controller import iarc_step
+from hydraulic_ftc.control.iarc_controller import iarc_step, pause_estimation
 from hydraulic_ftc.control.supervisor import F1, supervise
 
 CTRL_OPEN_LOOP = 0
@@ -32,6 +32,13 @@ def controller_step(ctrl_id, cp, cs, cw, y, r, u_profile_k, csched_k, dt, u, dia
         baseline_step(cp, cs, y, r, dt, u)
     else:
         open_loop_step(u_profile_k, u)
+
+
+@njit(cache=True, error_model="numpy")
+def controller_pause_estimation(ctrl_id, cs, seconds):
+    """Hold an adaptive controller's estimates for ``seconds`` (the others have none)."""
+    if ctrl_id == CTRL_IARC:
+        pause_estimation(cs, seconds)
 
 
 @njit(STEP_SIG, cache=True, error_model="numpy")

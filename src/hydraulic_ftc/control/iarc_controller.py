@@ -103,6 +103,8 @@ STATE = Layout("iarc_state", [
     Field("u_prev", 2, "-", "previous commands (test, load)"),
     Field("load_z", N_LOAD - 1, "-", "force controller state"),
     Field("initialised", 1, "flag", "0 until the first sample initialised the filters"),
+    Field("est_pause", 1, "s", "the estimator holds theta_hat for this much longer "
+          "(pause_estimation: a measurement gap or a valve closure seen by the runtime)"),
     Field("est", est.N_ES, "-", "estimator state", sub=est.STATE),
     Field("obs", obs.N_OS, "-", "state observer state", sub=obs.STATE),
 ])
@@ -140,6 +142,7 @@ S_KAPPA = STATE.offset("kappa")
 S_UPREV = STATE.offset("u_prev")
 S_LOADZ = STATE.offset("load_z")
 S_INIT = STATE.offset("initialised")
+S_PAUSE = STATE.offset("est_pause")
 S_EST = STATE.offset("est")
 S_OBS = STATE.offset("obs")
 W_FILT = SCRATCH.offset("filt")
@@ -182,6 +185,16 @@ def init_filters(cp, cs, cw, y, r):
 
 
 @njit(cache=True, error_model="numpy")
+def pause_estimation(cs, seconds):
+    """Hold the estimates for at least ``seconds`` from the next sample on (the filters run
+    on). Beyond the thesis: the runtime calls it while a measurement gap or a valve closure
+    by the bench's watchdog lasts, so that a disturbance the model does not describe (valves
+    shut while the law commands them; the load emulation gone) is not read as a change of
+    mass, friction or leakage (docs/rig.md "Estimator pause")."""
+    cs[S_PAUSE] = max(cs[S_PAUSE], seconds)
+
+
+@njit(cache=True, error_model="numpy")
 def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     """One sample of the whole IARC controller; writes u = [u_test, u_load] and ``diag``."""
     lp = cp[P_LAW:P_LAW + N_IP]
@@ -213,8 +226,10 @@ def iarc_step(cp, cs, cw, y, r, csched_k, dt, u, diag):
     dth = cs[S_DTHETA:S_DTHETA + 7]
     active = 0.0
     if cp[P_EST_ON] > 0.5:
+        freeze = 1.0 if cs[S_PAUSE] > 0.0 else 0.0
+        cs[S_PAUSE] = max(cs[S_PAUSE] - dt, 0.0)
         active = est.step(ep, es, ew, ye, cs[S_UPREV], lp, dt, th, dth, diag[D_EPS:D_EPS + 3],
-                          cs[S_KAPPA:S_KAPPA + 1], os[obs.Q_FROM_EST])
+                          cs[S_KAPPA:S_KAPPA + 1], os[obs.Q_FROM_EST], freeze)
     else:
         for i in range(7):
             dth[i] = 0.0

@@ -387,11 +387,14 @@ def _run_rls(ep, es, work, eo, so, m, n, phi, yv, dt, update, g8):
 
 
 @njit(cache=True, error_model="numpy")
-def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
+def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow, freeze):
     """One estimator sample; writes the law's theta_hat ``th`` and rates ``dth``, and into
     ``kappa[0]`` the flow-gain factor estimate 1 - theta8 (1.0 when it is not estimated).
     ``hold_flow`` > 0.5 holds theta8 (the velocity is the observer's, not a sensor's): its
     term moves to the output, estimators 2 and 3 run with their two parameters.
+    ``freeze`` > 0.5 holds every estimate, as a closed gate does, while the filters run on
+    (the runtime after a measurement gap or a valve closure it did not command;
+    control.api.pause_estimation).
 
     Returns 1.0 when the estimators updated (excitation gate open), else 0.0.
     """
@@ -413,10 +416,11 @@ def step(ep, es, ew, y, u_prev, lp, dt, th, dth, eps_out, kappa, hold_flow):
     n_ch = N_CH if nf == 3 else N_CH_THESIS  # theta8's regressors only when estimated
     svf_bank_step(ad, bd, z[:n_ch], raw[:n_ch])
     x2f, ax2f = z[C_X2, 0], z[C_X2, 1]
-    update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE]
+    update = abs(x2f) >= ep[E_VGATE] and abs(ax2f) >= ep[E_AGATE] and freeze < 0.5
     # estimators 2 and 3 (continuity equations): their leakage regressor A/V never vanishes,
     # and the leak flows while the rod stands still, so they may have their own gate
-    update_p = update if ep[E_VGATE_FLOW] < 0.0 else abs(x2f) >= ep[E_VGATE_FLOW]
+    update_p = update if ep[E_VGATE_FLOW] < 0.0 else (abs(x2f) >= ep[E_VGATE_FLOW]
+                                                      and freeze < 0.5)
     phi1 = ew[W_PHI1:W_PHI1 + 4]
     phi1[0] = ax2f  # s x2f  (7.77)
     phi1[1] = x2f

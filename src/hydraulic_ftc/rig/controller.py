@@ -23,10 +23,11 @@ import numpy as np
 from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.control import iarc_controller as ic
 from hydraulic_ftc.control import supervisor as sv
-from hydraulic_ftc.control.dispatch import CTRL_IARC, control_step
+from hydraulic_ftc.control.dispatch import CTRL_IARC, control_step, controller_pause_estimation
 
 step = control_step  # compiled (fixed signature); with sv.supervise/trip/reset all of control/
 supervise = sv.supervise
+pause_estimation = controller_pause_estimation  # compiled; no effect but on the IARC
 
 # (name, offset in cs, size, unit) of the recorded controller state
 STATE_LAYOUT = (
@@ -38,6 +39,7 @@ STATE_LAYOUT = (
     ("u_prev", ic.STATE.offset("u_prev"), 2, "-"),
     ("force_ctrl", ic.STATE.offset("load_z"), ic.N_LOAD - 1, "-"),
     ("initialised", ic.STATE.offset("initialised"), 1, "-"),
+    ("est_pause", ic.STATE.offset("est_pause"), 1, "s"),
 )
 
 

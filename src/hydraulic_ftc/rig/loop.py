@@ -45,7 +45,7 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig import protocol as pr
-from hydraulic_ftc.rig.controller import RigController, step, supervise
+from hydraulic_ftc.rig.controller import RigController, pause_estimation, step, supervise
 from hydraulic_ftc.rig.rt import GcPaused, monotonic_ns, request_realtime, sleep_until
 from hydraulic_ftc.rig.settings import RigSettings
 
@@ -62,6 +62,7 @@ RI_OVER = 5
 RI_LATECNT = 6
 RI_HOLD = 7
 RI_NLATCH = 8
+RI_GAP = 9  # consecutive periods without a new measurement
 N_RI = 10
 # rf (float64 runtime state)
 RF_HOLD = 0  # 4: the reference held while stopping
@@ -121,6 +122,13 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
                     and abs(y[ix.Y_POS] - r[0]) > rp[ck.RP_START_TOL]):
                 sv.trip(ss, sv.INCONSISTENT_START, ix.Y_POS)
             elif n_new > 0:
+                # the bench's watchdog shut the valves, the bench stalled, or measurements
+                # were missing: the estimator holds its estimates while it lasts and
+                # estimator_pause_s after (docs/rig.md "Estimator pause")
+                if rp[ck.RP_PAUSE_S] > 0.0 and (
+                        minfo[MI_STATUS] & (pr.ST_WATCHDOG | pr.ST_STALLED)
+                        or ri[RI_GAP] >= rp[ck.RP_GAP_N]):
+                    pause_estimation(ctrl_id, cs, rp[ck.RP_PAUSE_S])
                 step(ctrl_id, cp, sp, cs, cw, ss, y, r, u_prof, csched[kr], dt, u, u_app, diag)
                 rf[RF_U] = u_app[0]
                 rf[RF_U + 1] = u_app[1]
@@ -135,6 +143,7 @@ def rig_step(k, lateness_ns, prev_fl, meas_age_ns, n_new, raw, aux, minfo, mf, r
         mode = FAULT
         ri[RI_LATCH] = int(ss[sv.SS_REASON])
         ri[RI_NLATCH] += 1
+    ri[RI_GAP] = 0 if n_new > 0 else ri[RI_GAP] + 1
     health = H_NEW if n_new > 0 else 0
     if minfo[MI_STATUS] & pr.ST_WATCHDOG:
         health |= H_WATCHDOG
@@ -228,6 +237,8 @@ def loop_params(bench, settings: RigSettings) -> np.ndarray:
     rp[ck.RP_HOLD_N] = max(1, round(ss.stop_hold_s / dt))
     rp[ck.RP_SAFE_T], rp[ck.RP_SAFE_L] = ss.safe_command_v
     rp[ck.RP_MIN_PS] = lim.min_supply_bar * 1e5
+    rp[ck.RP_PAUSE_S] = settings.disturbance.estimator_pause_s
+    rp[ck.RP_GAP_N] = settings.disturbance.gap_periods
     gain, offset, _, _, oscale, ooff = io_vectors(bench)
     rp[ck.RP_GAIN:ck.RP_GAIN + ix.N_MEAS] = gain
     rp[ck.RP_OFFSET:ck.RP_OFFSET + ix.N_MEAS] = offset

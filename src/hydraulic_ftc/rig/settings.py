@@ -89,8 +89,22 @@ class Recording(_Strict):
                                "(never holds the loop's GIL) or a thread of the runtime")
 
 
+class Disturbance(_Strict):
+    """What the runtime does while the measurements do not describe the controlled plant
+    (beyond the thesis; docs/rig.md "Estimator pause")."""
+
+    estimator_pause_s: float = Field(
+        0.5, ge=0, le=60, allow_inf_nan=False,
+        description="the IARC's estimates are held while the bench reports its watchdog "
+                    "(valves shut) or a stall, or after gap_periods without a measurement, "
+                    "and for this long after [s]; 0: off (the estimator sees everything)")
+    gap_periods: int = Field(
+        3, ge=1, description="periods without a new measurement that count as a gap")
+
+
 class RigSettings(_Strict):
     limits: Limits = Limits()
+    disturbance: Disturbance = Disturbance()
     timing: Timing = Timing()
     start_stop: StartStop = StartStop()
     link: Link = Link()
