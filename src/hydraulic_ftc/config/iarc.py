@@ -43,9 +43,9 @@ class MassSchedule(_Strict):
     k_scale_light_1_m: float = Field(
         default=0.0, ge=0, le=1e6, allow_inf_nan=False,
         description="k_scale of (7.118) at a mass estimate <= light_mass_kg; 0: off")
-    light_mass_kg: float = Field(default=3500.0, ge=0, allow_inf_nan=False,
+    light_mass_kg: float = Field(default=2000.0, ge=0, allow_inf_nan=False,
                                  description="at and below: k_scale_light_1_m [kg]")
-    full_mass_kg: float = Field(default=5000.0, ge=0, allow_inf_nan=False,
+    full_mass_kg: float = Field(default=4000.0, ge=0, allow_inf_nan=False,
                                 description="at and above: the gains' k_scale [kg]; between, "
                                             "1/k_scale is interpolated linearly")
 
