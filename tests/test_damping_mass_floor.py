@@ -1,7 +1,6 @@
-"""The damping mass floor of the IARC law (IarcSettings.damping_mass_floor_kg; off by default).
-
-Here on the `robust` gains without their own mass schedule (Gains.mass_schedule, whose floor
-fades out by 250 kg; tests/test_mass_schedule.py): this setting is the k1-rate floor alone.
+"""The damping mass floor of the IARC law alone (Gains.mass_schedule.damping_floor_kg with
+the default rate k1, no k_scale blend): a schedule on the `robust` gains in place of their own
+(whose floor fades out by 250 kg at 700 N s/m per kg; tests/test_mass_schedule.py).
 
 Why it exists (docs/robustness.md "What is still open"): in the backstepping law (7.15)-(7.17)
 the velocity-error damping is theta1_hat k1 + k2; with the 25 kg of `no_mass_emulation` it
@@ -13,14 +12,12 @@ References: the law with k2 replaced by hand (the same formula, another code pat
 central finite difference of alpha2 over theta1 for the d alpha2 / d theta1 term of (7.41).
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 import hydraulic_ftc as hf
 from hydraulic_ftc.config import load_bench, plant_params
-from hydraulic_ftc.config.iarc import load_gains
+from hydraulic_ftc.config.iarc import MassSchedule, load_gains
 from hydraulic_ftc.config.presets import iarc_settings
 from hydraulic_ftc.config.scenario import load_scenario
 from hydraulic_ftc.control import iarc as law
@@ -29,20 +26,21 @@ from law_probe import evaluate as _eval
 from law_probe import theta1_rate_term
 
 
-def _fixed_gains(**update):
-    """`robust` without its mass schedule (tests/test_mass_schedule.py covers that one)."""
-    return load_gains("robust").model_copy(update={"mass_schedule": None, **update})
+def _floor_gains(floor: float, **update):
+    """`robust` with only a k1-rate floor at ``floor`` kg (0: no schedule at all)."""
+    ms = MassSchedule(damping_floor_kg=floor) if floor > 0.0 else None
+    return load_gains("robust").model_copy(update={"mass_schedule": ms, **update})
 
 
 def _lp(floor: float, k2: float | None = None):
-    g = _fixed_gains() if k2 is None else _fixed_gains(k2_ns_m=k2)
-    s = iarc_settings(gains=g).model_copy(update={"damping_mass_floor_kg": floor})
-    return law.law_params(s, plant_params(load_bench()))
+    g = _floor_gains(floor) if k2 is None else _floor_gains(floor, k2_ns_m=k2)
+    return law.law_params(iarc_settings(gains=g), plant_params(load_bench()))
 
 
 
 def test_off_by_default_and_inactive_above_the_floor():
-    assert iarc_settings().damping_mass_floor_kg == 0.0
+    assert MassSchedule().damping_floor_kg == 0.0  # a schedule has no floor unless set
+    assert load_gains("table_9_2").mass_schedule is None  # the thesis's gains: none
     u0, out0 = _eval(_lp(0.0), 6500.0)
     u1, out1 = _eval(_lp(4500.0), 6500.0)  # theta1_hat above the floor: the same law
     assert u0 == u1 and np.array_equal(out0, out1)
@@ -75,9 +73,7 @@ def test_the_floor_stiffens_the_loop_without_the_mass():
     """no_mass_emulation, sine, 20 s, emulated load, noise (campaign seed): measured over
     50 s 0.094 mm without the floor and 0.048 mm with 4500 kg (docs/robustness.md)."""
     def rms(floor):
-        opt = iarc_options(gains=_fixed_gains())
-        opt = dataclasses.replace(opt, settings=opt.settings.model_copy(
-            update={"damping_mass_floor_kg": floor}))
+        opt = iarc_options(gains=_floor_gains(floor))
         sc = load_scenario("no_mass_emulation")
         r = hf.simulate(trajectory="sine", duration=20.0, controller="iarc", scenario=sc,
                         iarc=opt)
@@ -89,11 +85,11 @@ def test_the_floor_stiffens_the_loop_without_the_mass():
 
 
 def test_a_bad_floor_names_the_field():
-    from hydraulic_ftc.config.iarc import IarcSettings
+    from hydraulic_ftc.config.iarc import Gains
     from hydraulic_ftc.config.loader import validate_dict
     from hydraulic_ftc.errors import ConfigError
 
-    d = iarc_settings().model_dump()
-    d["damping_mass_floor_kg"] = -1.0
-    with pytest.raises(ConfigError, match="damping_mass_floor_kg"):
-        validate_dict(IarcSettings, d, source="test")
+    d = _floor_gains(4500.0).model_dump()
+    d["mass_schedule"]["damping_floor_kg"] = -1.0
+    with pytest.raises(ConfigError, match="damping_floor_kg"):
+        validate_dict(Gains, d, source="test")

@@ -212,8 +212,9 @@ class EstimatorSettings(_Strict):
     )
     change_reset: ChangeReset | None = Field(
         default=None,
-        description="estimator 1 restarts its fit (Γ1 ← Γ1(0)) when an estimate departs from "
-        "its recent mean; None = the thesis (only the eigenvalue reset (7.90))",
+        description="estimator 1 takes a parameter as unknown again (Γ1[i, i] += Γ1(0)[i, i]) "
+        "when its estimate departs from its recent mean; None = the thesis (only the "
+        "eigenvalue reset (7.90))",
     )
     estimator1: ForceEstimator
     estimator2: PressureEstimator

@@ -161,12 +161,6 @@ class IarcSettings(_Strict):
         description="x2_dot in the calculable derivative (7.35): 'model' = (7.44) on the law's "
                     "filtered inputs (the thesis); 'none' = left out, covered by h3 "
                     "(docs/iarc.md 'Acceleration estimate')")
-    damping_mass_floor_kg: float = Field(
-        default=0.0, ge=0, le=1e5, allow_inf_nan=False,
-        description="below this mass estimate the velocity gain k2 grows by k1 (floor - "
-                    "theta1_hat) [kg]; 0: off (then the gain set's mass_schedule, if any, "
-                    "applies); > 0 replaces the gain set's floor (docs/iarc.md 'Damping mass "
-                    "floor')")
     valve_leakage_model: bool = Field(
         default=True,
         description="the test valve's laminar leakage (C.2.1, bench test_valve.leakage_l_min) "

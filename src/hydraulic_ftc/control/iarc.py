@@ -48,8 +48,7 @@ LAW_PARAMS = Layout("iarc_law_params", [
     Field("dp_tr", 1, "Pa", "orifice regularisation pressure"),
     Field("acc_model", 1, "flag", "1: x2_dot of (7.35) from the model (7.44); 0: taken as 0"),
     Field("m_floor", 1, "kg", "damping mass floor: k2 + c_floor max(0, m_floor - theta1_hat) "
-          "replaces k2 (IarcSettings.damping_mass_floor_kg or Gains.mass_schedule); 0: off "
-          "(the thesis)"),
+          "replaces k2 (Gains.mass_schedule); 0: off (the thesis)"),
     Field("c_floor", 1, "1/s", "damping added per kg below m_floor "
           "(Gains.mass_schedule; k1 by default)"),
     Field("ks_light", 1, "1/m", "k_scale at a light mass estimate "
@@ -131,17 +130,14 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_DP_TR] = p[ix.DP_TR]
     cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
     cp[IP_KLEAK] = p[ix.KLEAK_T] if settings.valve_leakage_model else 0.0
-    # the mass schedule of the gain set (beyond the thesis; off when None); a floor in the
-    # settings (damping_mass_floor_kg > 0) replaces the gain set's, with the rate k1
+    # the mass schedule of the gain set (beyond the thesis; off when None)
     ms = g.mass_schedule
-    cp[IP_MFLOOR] = settings.damping_mass_floor_kg
     cp[IP_CFLOOR] = g.k1_1_s
     cp[IP_KS_MLO], cp[IP_KS_MHI] = 0.0, 1.0
     if ms is not None:
-        if settings.damping_mass_floor_kg == 0.0:
-            cp[IP_MFLOOR] = ms.damping_floor_kg
-            if ms.damping_floor_rate_1_s is not None:
-                cp[IP_CFLOOR] = ms.damping_floor_rate_1_s
+        cp[IP_MFLOOR] = ms.damping_floor_kg
+        if ms.damping_floor_rate_1_s is not None:
+            cp[IP_CFLOOR] = ms.damping_floor_rate_1_s
         cp[IP_KS_LIGHT] = ms.k_scale_light_1_m
         cp[IP_KS_MLO], cp[IP_KS_MHI] = ms.light_mass_kg, ms.full_mass_kg
     return cp
@@ -158,8 +154,8 @@ def iarc_law(lp, th, dth, x1, x2, p1, p2, ps, pt, r, out, kappa=1.0):
     valve inversion (7.56)-(7.58) divides by.
     """
     k1, k2, k3 = lp[IP_K1], lp[IP_K2], lp[IP_K3]
-    # damping mass floor (beyond the thesis, off by default; IarcSettings.
-    # damping_mass_floor_kg): below m_floor the velocity-error gain grows by
+    # damping mass floor (beyond the thesis; Gains.mass_schedule, off without one): below
+    # m_floor the velocity-error gain grows by
     # c_floor (m_floor - theta1_hat); with c_floor = k1 that keeps the damping
     # theta1_hat k1 + k2 of an m_floor load
     dk2_dth1 = 0.0
