@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Annotated
 
@@ -14,7 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
-from hydraulic_ftc.errors import HftcError
+from hydraulic_ftc.errors import HftcError, HftcWarning
 
 # help texts are plain text: units in brackets ("[s]", "[mm]") are not Rich markup
 app = typer.Typer(
@@ -25,6 +26,19 @@ app = typer.Typer(
 )
 console = Console()
 err_console = Console(stderr=True)
+_show_warning = warnings.showwarning
+
+
+def _print_warning(message, category, filename, lineno, file=None, line=None):
+    """The toolkit's own warnings (a likely unit mix-up, a recording read in part) as one
+    line; other warnings as Python prints them."""
+    if issubclass(category, HftcWarning):
+        err_console.print(f"[bold yellow]warning:[/] {escape(str(message))}")
+        return
+    _show_warning(message, category, filename, lineno, file, line)
+
+
+warnings.showwarning = _print_warning
 
 PRESET_RULE = ("a name is a shipped preset; a path needs a suffix or a folder separator "
                "(x.toml, ./x)")

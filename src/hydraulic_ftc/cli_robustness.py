@@ -105,6 +105,7 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
         if upd:
             st = validate_dict(rb.Study, {**st.model_dump(), **upd},
                                source="study (with command-line options)")
+        rb.check_faults_within(st)
         folder = OutputFolder(out, "robustness").acquire()
         path, done = rb.prepare_folder(st, folder)
     except HftcError as e:

@@ -22,3 +22,8 @@ class SimulationError(HftcError):
 
 class ControllerInputError(HftcError, TypeError):
     """An array of the wrong dtype, shape or memory layout given to the compiled controller."""
+
+
+class HftcWarning(UserWarning):
+    """Something the user should know that does not stop the command (the CLI prints it as
+    one line on stderr): a likely unit mix-up, a recording read only in part."""

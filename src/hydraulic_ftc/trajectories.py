@@ -364,6 +364,9 @@ def _grid(duration: float, dt: float) -> np.ndarray:
         raise TrajectoryError(
             f"duration {duration} s is shorter than one sample period dt = {dt} s"
         )
+    from hydraulic_ftc.limits import check_memory
+
+    check_memory(n + 1, dt)  # --duration 1e9: refused here, before the grid is allocated
     return np.arange(n + 1, dtype=float) * dt
 
 

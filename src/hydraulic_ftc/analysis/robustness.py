@@ -175,6 +175,23 @@ class Study(BaseModel):
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def check_faults_within(study: Study) -> None:
+    """Refuse a study whose common duration ends before a scenario's faults start
+    (``robustness --duration 3`` on the leakage scenario would run its nominal plant only).
+    """
+    if study.duration_s is None:
+        return
+    from hydraulic_ftc.config.scenario import load_scenario
+    from hydraulic_ftc.sim.simulate import events_after_end
+
+    late = [w for name in study.scenarios
+            for w in events_after_end(load_scenario(name), float(study.duration_s))]
+    if late:
+        more = f" (and {len(late) - 1} more)" if len(late) > 1 else ""
+        raise ConfigError(f"--duration {study.duration_s:g}: {late[0]}{more}; lengthen "
+                          "--duration or leave it out (each scenario's own length)")
+
+
 def study_path(name_or_path: str | Path) -> Path:
     if is_path(name_or_path):
         return Path(name_or_path)

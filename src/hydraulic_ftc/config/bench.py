@@ -7,16 +7,59 @@ Every model forbids unknown keys, so a typo in a TOML file is an error, not a si
 
 from __future__ import annotations
 
+import warnings
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hydraulic_ftc.config.io import IoMap
+from hydraulic_ftc.errors import HftcWarning
 
 # strict: a string such as "80.0" or "yes" is not converted; NaN and infinity are refused
 STRICT = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 # an item of a list/tuple field (TOML arrays are lists; the container itself is lax)
 StrictFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+
+class PlausibilityWarning(HftcWarning):
+    """A bench value that is allowed but looks like a unit mix-up (metres for millimetres,
+    MPa for bar); the CLI prints it as one line."""
+
+
+# below these a value in the field's unit cannot be meant (a servo cylinder of 0.08 mm bore
+# is 0.08 m written into a millimetre field): refused with the unit named
+MIN_BORE_MM = 1.0
+MIN_STROKE_MM = 1.0
+
+
+def plausibility_warnings(bench: Bench) -> list[str]:
+    """Values inside the fields' bounds that are likely a unit mix-up (one line each)."""
+    out = []
+    for name in ("test_cylinder", "load_cylinder"):
+        c = getattr(bench, name)
+        if c.piston_diameter_mm < 10.0:
+            out.append(f"{name}.piston_diameter_mm = {c.piston_diameter_mm:g} mm: a very "
+                       "small bore; the field is in millimetres")
+        if c.stroke_mm < 10.0:
+            out.append(f"{name}.stroke_mm = {c.stroke_mm:g} mm: a very short stroke; the "
+                       "field is in millimetres")
+        for f in ("dead_volume_piston_l", "dead_volume_rod_l"):
+            v = getattr(c, f)
+            if v > 100.0:
+                out.append(f"{name}.{f} = {v:g} L: above 100 L; the field is in litres "
+                           "(a value in mL or cm3?)")
+    if bench.supply.supply_pressure_bar < 10.0:
+        out.append(f"supply.supply_pressure_bar = {bench.supply.supply_pressure_bar:g} bar: "
+                   "below 10 bar; the field is in bar (a value in MPa?)")
+    if bench.fluid.bulk_modulus_bar < 1000.0:
+        out.append(f"fluid.bulk_modulus_bar = {bench.fluid.bulk_modulus_bar:g} bar: below "
+                   "1000 bar (oil is 10 000-18 000); the field is in bar (a value in MPa?)")
+    for name in ("test_valve", "load_valve"):
+        v = getattr(bench, name)
+        if v.rated_flow_l_min < 0.5:
+            out.append(f"{name}.rated_flow_l_min = {v.rated_flow_l_min:g} L/min: below "
+                       "0.5 L/min; the field is in L/min (a value in m3/s?)")
+    return out
 
 
 class _Strict(BaseModel):
@@ -55,6 +98,12 @@ class Cylinder(_Strict):
 
     @model_validator(mode="after")
     def _rod_smaller_than_piston(self) -> Cylinder:
+        for f, lo in (("piston_diameter_mm", MIN_BORE_MM), ("stroke_mm", MIN_STROKE_MM)):
+            v = getattr(self, f)
+            if v < lo:
+                raise ValueError(
+                    f"{f} = {v:g} is below {lo:g} mm: the field is in millimetres (a value "
+                    f"in metres? {v:g} m = {v * 1e3:g} mm)")
         if self.rod_diameter_mm >= self.piston_diameter_mm:
             raise ValueError(
                 f"rod_diameter_mm ({self.rod_diameter_mm}) must be smaller than "
@@ -201,6 +250,12 @@ class Bench(_Strict):
     sensors: Sensors
     simulation: Simulation
     io: IoMap = IoMap()  # channel map of the real-time runtime (config/io.py)
+
+    @model_validator(mode="after")
+    def _plausible_units(self) -> Bench:
+        for msg in plausibility_warnings(self):
+            warnings.warn(f"bench {self.name!r}: {msg}", PlausibilityWarning, stacklevel=2)
+        return self
 
     @model_validator(mode="after")
     def _within_valve_ratings(self) -> Bench:

@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,12 @@ EXPERIMENTS = ("friction", "leakage", "step")
 
 def _smooth_profile(segments, dt: float, x0: float) -> tr.Trajectory:
     """Velocity profile from (duration, v_from, v_to) segments, quintic smoothstep."""
+    total = sum(float(dur) for dur, _, _ in segments)
+    if not math.isfinite(total):
+        raise ConfigError("experiment: a segment length is not finite")
+    from hydraulic_ftc.limits import check_memory
+
+    check_memory(total / dt + len(segments) + 1, dt)  # --hold 1e9: refused, not allocated
     vs, as_, js = [], [], []
     for dur, va, vb in segments:
         n = max(1, int(round(dur / dt)))
@@ -59,7 +66,7 @@ def friction_experiment(bench: Bench, speeds_mm_s=(50, 80, 110, 140, 180),
     lo, hi = bench_travel(bench)
     half = travel_fraction * 0.5 * (hi - lo)
     speeds = [float(s) * 1e-3 for s in speeds_mm_s]
-    if not speeds or any(not s > 0 for s in speeds):
+    if not speeds or any(not (math.isfinite(s) and s > 0) for s in speeds):
         raise ConfigError("speeds_mm_s: give positive speeds")
     segs = [(dwell_s, 0.0, 0.0)]
     # start at -half: first a slow move there from 0
@@ -92,6 +99,11 @@ def leakage_experiment(bench: Bench, positions_mm=(-100, -50, 0, 50, 100),
     pos = [float(p) * 1e-3 for p in positions_mm]
     if not pos:
         raise ConfigError("positions_mm: give at least one position")
+    if not all(math.isfinite(p) for p in pos):
+        raise ConfigError(f"positions_mm: every position must be finite, got {positions_mm}")
+    if not (math.isfinite(hold_s) and hold_s > 0):
+        raise ConfigError(f"--hold / hold_s: the hold time must be a positive number of "
+                          f"seconds, got {hold_s}")
     segs = []
     x = 0.0
     for p in pos:

@@ -284,6 +284,23 @@ class Problem:
 MAX_MISFIT = 1.5
 
 
+def check_options(window_s: float | None, max_nfev: int, max_misfit: float,
+                  decimate: int = 1) -> None:
+    """Refuse fit options that cannot work (named by their CLI options), before any replay."""
+    rp.check_window(window_s)
+    if isinstance(max_nfev, bool) or not isinstance(max_nfev, (int, np.integer)) \
+            or max_nfev < 1:
+        raise ConfigError(f"--max-evaluations: at least 1 evaluation of the fit, got "
+                          f"{max_nfev!r}")
+    if not (isinstance(max_misfit, (int, float)) and np.isfinite(max_misfit)
+            and max_misfit > 0):
+        raise ConfigError(f"--max-misfit: a positive RMS of the noise-scaled residuals "
+                          f"(1 = sensor noise only), got {max_misfit!r}")
+    if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) \
+            or decimate < 1:
+        raise ConfigError(f"decimate: an integer >= 1, got {decimate!r}")
+
+
 def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | None = 1.0,
         signals=("x", "p1", "p2", "p3", "p4"), decimate: int = 2, max_nfev: int = 200,
         start: dict[str, float] | None = None, max_misfit: float = MAX_MISFIT) -> FitResult:
@@ -293,6 +310,7 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
     determined: small intervals around a fit that does not explain the data (a wrong
     structure, parameters left out) would be invented precision.
     """
+    check_options(window_s, max_nfev, max_misfit, decimate)
     prob = Problem(base, recs, names, window_s, signals, decimate)
     x0 = prob.start()
     if start:

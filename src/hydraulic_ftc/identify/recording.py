@@ -27,7 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hydraulic_ftc.config.loader import read_toml, validate_dict
-from hydraulic_ftc.errors import ConfigError
+from hydraulic_ftc.errors import ConfigError, HftcWarning
 
 # --- signals ------------------------------------------------------------------------------
 
@@ -279,9 +279,44 @@ def _unit_factor(src: str, channel: str, name: str, unit: str | None) -> float:
 
 # --- readers --------------------------------------------------------------------------------
 
-def read_recording(path: str | Path, channel_map: str | Path | ChannelMap | None = None
-                   ) -> Recording:
-    """Read a recording (Parquet, TDMS, or CSV with a channel map) into SI signals."""
+def tdms_complete_size(path: str | Path) -> int:
+    """Bytes of ``path`` up to the end of its last complete TDMS segment.
+
+    Walks the segments' 28-byte lead-ins ("TDSm", ToC mask, version, next-segment offset,
+    raw-data offset; NI's TDMS file format) without reading any data. A file cut mid-write
+    (a killed runtime, a copy of a file being written) ends in an incomplete segment.
+    """
+    import struct
+
+    size = Path(path).stat().st_size
+    pos = 0
+    with open(path, "rb") as fh:
+        while pos + 28 <= size:
+            fh.seek(pos)
+            lead = fh.read(28)
+            if lead[:4] != b"TDSm":
+                break
+            toc = struct.unpack("<I", lead[4:8])[0]
+            fmt = ">Q" if toc & (1 << 6) else "<Q"  # kTocBigEndian
+            nxt = struct.unpack(fmt, lead[12:20])[0]
+            end = pos + 28 + nxt
+            if nxt == 0xFFFFFFFFFFFFFFFF or end > size:  # being written
+                break
+            pos = end
+    return pos
+
+
+class TruncatedRecordingWarning(HftcWarning):
+    """A TDMS recording cut mid-write was read up to its last complete segment."""
+
+
+def read_recording(path: str | Path, channel_map: str | Path | ChannelMap | None = None,
+                   allow_truncated: bool = False) -> Recording:
+    """Read a recording (Parquet, TDMS, or CSV with a channel map) into SI signals.
+
+    A TDMS file cut mid-write is refused unless ``allow_truncated`` (then its complete
+    segments are read and a :class:`TruncatedRecordingWarning` says how much was dropped).
+    """
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: recording not found")
@@ -294,7 +329,7 @@ def read_recording(path: str | Path, channel_map: str | Path | ChannelMap | None
             return _read_table_mapped(path, _parquet_columns(path), cmap)
         return _read_parquet_own(path)
     if suffix == ".tdms":
-        return _read_tdms(path, cmap)
+        return _read_tdms(path, cmap, allow_truncated)
     if suffix in (".csv", ".txt"):
         if cmap is None:
             raise RecordingError(f"{path}: a CSV recording needs a channel map (--channel-map)")
@@ -429,15 +464,35 @@ def _convert(src: str, ch: str, arr: np.ndarray, spec: ChannelSpec) -> np.ndarra
     return (spec.gain * arr + spec.offset) * UNITS[SIGNALS[spec.signal][0]][spec.unit]
 
 
-def _read_tdms(path: Path, cmap: ChannelMap | None) -> Recording:
+def _read_tdms(path: Path, cmap: ChannelMap | None, allow_truncated: bool = False
+               ) -> Recording:
+    import io
+    import warnings
+
     from nptdms import TdmsFile
 
     src = str(path)
     with path.open("rb") as fh:  # every TDMS segment starts with the tag "TDSm"
         if fh.read(4) != b"TDSm":
             raise RecordingError(f"{path}: not a readable TDMS file (no TDSm lead-in)")
+    size, complete = path.stat().st_size, tdms_complete_size(path)
+    source = path
+    if complete < size:
+        if complete == 0 or not allow_truncated:
+            raise RecordingError(
+                f"{path}: cut mid-write: its last segment is incomplete ({size - complete} "
+                f"of {size} bytes)" + ("; no complete segment to read" if complete == 0 else
+                                       "; to use the complete segments, pass "
+                                       "--allow-truncated"))
+        with path.open("rb") as fh:
+            source = io.BytesIO(fh.read(complete))
+        warnings.warn(f"{path}: cut mid-write; read its complete segments ({complete} of "
+                      f"{size} bytes), the incomplete last segment is dropped",
+                      TruncatedRecordingWarning, stacklevel=3)
     try:
-        f = TdmsFile.read(path)
+        with warnings.catch_warnings():  # npTDMS's own note on a short file: said above
+            warnings.simplefilter("ignore")
+            f = TdmsFile.read(source)
     except Exception as e:  # npTDMS raises ValueError/struct.error/... on a broken file
         raise RecordingError(f"{path}: not a readable TDMS file: {e}") from None
     groups = {g.name: g for g in f.groups()}

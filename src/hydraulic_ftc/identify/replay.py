@@ -26,6 +26,7 @@ from scipy.signal import savgol_filter
 from hydraulic_ftc import trajectories as tr
 from hydraulic_ftc.config import Bench
 from hydraulic_ftc.config.derived import plant_params
+from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.identify.recording import REPLAY_SIGNALS, Recording, RecordingError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics import rig
@@ -145,6 +146,19 @@ def smooth_signals(rec: Recording) -> dict[str, np.ndarray]:
     return out
 
 
+def check_window(window_s: float | None) -> None:
+    """Refuse a replay window that is not None, 0 (whole recording) or a positive length."""
+    if window_s is None:
+        return
+    try:
+        w = float(window_s)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--window: a length in seconds, got {window_s!r}") from None
+    if not math.isfinite(w) or w < 0:
+        raise ConfigError(f"--window: the replay window must be a finite length >= 0 s "
+                          f"(0: the whole recording), got {window_s!r}")
+
+
 def windows(n: int, dt: float, window_s: float | None, u: np.ndarray | None = None
             ) -> list[tuple[int, int]]:
     """Sample ranges of consecutive replay windows (the whole recording if None).
@@ -153,6 +167,7 @@ def windows(n: int, dt: float, window_s: float | None, u: np.ndarray | None = No
     quiet sample: small and steady commands, where the spools are at rest and the first
     replayed sample (held at zero by the kernel's delay line) differs least.
     """
+    check_window(window_s)
     if window_s is None or window_s <= 0:
         return [(0, n)]
     m = max(10, int(round(window_s / dt)))

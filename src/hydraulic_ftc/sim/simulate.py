@@ -296,7 +296,7 @@ def prepare(
     warnings: list[str] = []
     if scenario is not None:
         inputs = _scenario_inputs(scenario, t, inputs, csched)
-        warnings += _events_after_end(scenario, float(t[-1]))
+        warnings += events_after_end(scenario, float(t[-1]))
     sched = build_schedule(bench, t, inputs)
     _check_total_mechanics(bench, sched, csched)
     u_profile = np.zeros((n, 2))
@@ -516,7 +516,7 @@ def _check_total_mechanics(bench: Bench, sched: np.ndarray, csched: np.ndarray) 
                     "or the scenario's emulated signal")
 
 
-def _events_after_end(sc: Scenario, t_end: float) -> list[str]:
+def events_after_end(sc: Scenario, t_end: float) -> list[str]:
     """Warnings for scenario changes that lie after the end of the run (they never happen)."""
     out = []
     for name in type(sc.signals).model_fields:

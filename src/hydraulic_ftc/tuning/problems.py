@@ -371,10 +371,16 @@ class GainProblem:
                                ("eps3_bounds", self.eps3_bounds)):
             if not (0 < lo < hi and math.isfinite(hi)):
                 raise ConfigError(f"{name}: need 0 < low < high, got [{lo}, {hi}]")
-        if self.duration is not None and not (self.duration > 0.5):
-            raise ConfigError(f"duration must be > 0.5 s, got {self.duration}")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0.5):
+            raise ConfigError(f"--duration must be a finite number > 0.5 s, got "
+                              f"{self.duration}")
         if self.record_every < 1:
             raise ConfigError("record_every must be >= 1")
+        for name, v in (("--eps2", self.eps2), ("--eps3", self.eps3)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)
+                                      and v > 0):
+                raise ConfigError(f"{name}: a positive finite robust-term gain, got {v!r}")
         self.fixed_eps()
         self.iarc_options(self.base())
         _context(*self._ctx_key())
@@ -515,8 +521,10 @@ class EstimatorProblem:
     cost_unit = "-"
 
     def validate(self) -> None:
-        if self.duration is not None and not (self.duration > 0.5):
-            raise ConfigError(f"duration must be > 0.5 s, got {self.duration}")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0.5):
+            raise ConfigError(f"--duration must be a finite number > 0.5 s, got "
+                              f"{self.duration}")
         if self.record_every < 1:
             raise ConfigError("record_every must be >= 1")
         b = self.base()
