@@ -37,7 +37,7 @@ def serve(
     trajectory: Annotated[str | None, typer.Option(help="initial trajectory (name or "
                                                         "CSV)")] = None,
     duration: Annotated[float | None, typer.Option(help="trajectory length [s]")] = None,
-    gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "ga",
+    gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "robust",
     estimator: Annotated[str, typer.Option(help="estimator preset or TOML")] = DEFAULT_ESTIMATOR,
     ranges: Annotated[str, typer.Option(help="parameter-range preset or TOML")] = "table_9_1",
     noise: Annotated[bool, typer.Option(help="virtual bench sensor noise")] = True,

@@ -53,7 +53,6 @@ import datetime as _dt
 import json
 import math
 import re
-import secrets
 import threading
 import time
 from pathlib import Path
@@ -62,6 +61,7 @@ import numpy as np
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware import Middleware
 from starlette.middleware.base import BaseHTTPMiddleware
 
 from hydraulic_ftc.errors import ConfigError, HftcError
@@ -99,6 +99,7 @@ class Lease:
         self.holder: str | None = None
         self.label = ""
         self.expires = 0.0
+        self.lost: dict[str, dict] = {}  # client -> {"by", "at"}: whose lease was taken
         self._lock = threading.Lock()
 
     def current(self) -> str | None:
@@ -107,22 +108,46 @@ class Lease:
                 self.holder = None
             return self.holder
 
-    def acquire(self, client: str, label: str = "", force: bool = False) -> bool:
+    def acquire(self, client: str, label: str = "", force: bool = False) -> bool | dict:
+        """True when ``client`` holds the lease now; False when another client does.
+
+        ``force`` takes it from the holder (the caller checks the secret first) and returns
+        ``{"from": old label}``; the old holder's next renewal or ``GET`` says who took it.
+        """
         if not client:
-            raise ConfigError("client: a client id is needed to take control")
+            raise ConfigError("client: a client id is needed to take control "
+                              "(header X-Hftc-Client)")
         now = time.monotonic()
         with self._lock:
             if self.holder is not None and now > self.expires:
                 self.holder = None
-            if self.holder in (None, client) or force:
-                self.holder, self.label, self.expires = client, label, now + self.lease_s
-                return True
-            return False
+            taken = None
+            if self.holder not in (None, client):
+                if not force:
+                    return False
+                taken = {"from": self.label or "a panel"}
+                self.lost[self.holder] = {"by": label or "a panel",
+                                          "at": _dt.datetime.now(_dt.UTC).isoformat(
+                                              timespec="seconds")}
+            self.lost.pop(client, None)
+            self.holder, self.label, self.expires = client, label, now + self.lease_s
+            return taken or True
+
+    def lost_to(self, client: str | None) -> dict | None:
+        with self._lock:
+            return self.lost.get(client) if client else None
 
     def release(self, client: str) -> None:
         with self._lock:
+            self.lost.pop(client, None)
             if self.holder == client:
                 self.holder = None
+
+    def label_of(self, client: str | None) -> str | None:
+        """The holder's label when ``client`` holds the lease (events name labels, never
+        client ids)."""
+        with self._lock:
+            return self.label or "a panel" if client and client == self.holder else None
 
     def allows(self, client: str | None) -> bool:
         h = self.current()
@@ -190,6 +215,7 @@ class PanelContext:
     info: dict = dataclasses.field(default_factory=dict)  # backend / bench description
     bench_status: dict = dataclasses.field(default_factory=dict)
     truth: object | None = None
+    upload_max_bytes: int = 50_000_000  # trajectory CSV upload
 
     def __post_init__(self):
         if self.events is None:
@@ -229,11 +255,9 @@ def _client(headers) -> str | None:
 
 
 def _token_ok(token: str | None, headers, query) -> bool:
-    if token is None:
-        return True
-    auth = headers.get("authorization", "")
-    return (secrets.compare_digest(auth, f"Bearer {token}")
-            or secrets.compare_digest(query.get("token", ""), token))
+    from hydraulic_ftc.rig.server import token_ok
+
+    return token_ok(token, headers, query)
 
 
 def attach(app, ctx: PanelContext):
@@ -257,15 +281,22 @@ def attach(app, ctx: PanelContext):
             if path.startswith("/command/") and request.method == "POST" and \
                     resp.status_code == 200:
                 ctx.events.add("command", name=path.rsplit("/", 1)[-1],
-                               client=_client(request.headers))
+                               by=ctx.lease.label_of(_client(request.headers)))
             elif path in ("/presets", "/trajectory") and request.method == "POST" and \
                     resp.status_code == 200:
-                ctx.events.add(path[1:], client=_client(request.headers))
+                ctx.events.add(path[1:], by=ctx.lease.label_of(_client(request.headers)))
             return resp
 
-    app.add_middleware(LeaseMiddleware)
+    # inside the runtime app's SiteGuard (added by make_app): a foreign origin gets its 403
+    # before anything else looks at the request
+    app.user_middleware.append(Middleware(LeaseMiddleware))
+    session_files = getattr(app.state, "session_files", set())
 
-    panel = FastAPI(title="hftc panel", docs_url=None, redoc_url=None, openapi_url=None)
+    from hydraulic_ftc.rig.server import MAX_JSON_BYTES, plain_validation_errors
+
+    panel = FastAPI(title="hftc panel", docs_url=None, redoc_url=None, openapi_url=None,
+                    max_body_size=MAX_JSON_BYTES)
+    plain_validation_errors(panel)
 
     @panel.middleware("http")
     async def auth(request: Request, call_next):
@@ -296,17 +327,41 @@ def attach(app, ctx: PanelContext):
     @panel.get("/api/lease")
     def lease_get(request: Request):
         h = ctx.lease.current()
-        return {"holder": ctx.lease.label if h else None, "you": h is not None
-                and h == _client(request.headers), "lease_s": ctx.lease.lease_s}
+        me = _client(request.headers)
+        out = {"holder": ctx.lease.label if h else None, "you": h is not None and h == me,
+               "lease_s": ctx.lease.lease_s}
+        lost = ctx.lease.lost_to(me)
+        if lost is not None:
+            out["lost_to"], out["lost_at"] = lost["by"], lost["at"]
+        return out
 
     @panel.post("/api/lease")
     async def lease_take(request: Request):
         body = await _json(request)
+        unknown = set(body) - {"label", "force"}
+        if unknown:
+            raise HTTPException(422, f"lease: unknown field(s) {sorted(unknown)} (label, "
+                                     "force)")
+        label, force = body.get("label", ""), body.get("force", False)
+        if not isinstance(label, str):
+            raise HTTPException(422, "label: must be a string")
+        if not isinstance(force, bool):
+            raise HTTPException(422, "force: must be true or false")
+        label = "".join(c for c in label if c.isprintable())[:60]
         client = _client(request.headers) or ""
-        ok = call(ctx.lease.acquire, client, str(body.get("label", ""))[:60],
-                  bool(body.get("force", False)))
+        if force and ctx.token is None:  # no secret on this server: nobody may force
+            raise HTTPException(403, "force: taking control from its holder needs the "
+                                     "session's token, and this server has none")
+        # (with a token, every request here has presented it: the panel's auth middleware)
+        ok = call(ctx.lease.acquire, client, label, force)
         if not ok:
-            raise HTTPException(423, "another client controls the bench (watch only)")
+            lost = ctx.lease.lost_to(client)
+            why = (f"control was taken over by {lost['by']} at {lost['at']}; "
+                   if lost else "")
+            raise HTTPException(423, f"{why}another client controls the bench (watch "
+                                     "only); take it over explicitly with force")
+        if isinstance(ok, dict):
+            ctx.events.add("lease_takeover", by=label or "a panel", taken_from=ok["from"])
         return {"you": True, "lease_s": ctx.lease.lease_s}
 
     @panel.delete("/api/lease")
@@ -332,17 +387,20 @@ def attach(app, ctx: PanelContext):
 
     @panel.get("/api/timing")
     def timing(seconds: float = 5.0):
+        if not (math.isfinite(seconds) and 0.0 < seconds <= 3600.0):
+            raise HTTPException(422, f"seconds: a number of seconds > 0 and <= 3600, got "
+                                     f"{seconds!r}")
         return loop_timing(rt, seconds)
 
     # ---- trajectory upload (the runtime's own CSV reader) ----
-    @panel.post("/api/trajectory/upload")
+    # its own limit (ctx.upload_max_bytes, _read_limited: a message naming it) instead of
+    # the apps' MAX_JSON_BYTES
+    @panel.post("/api/trajectory/upload", max_body_size=1 << 62)
     async def upload(request: Request, name: str = "upload.csv"):
-        body = await request.body()
-        if len(body) > 50_000_000:
-            raise HTTPException(413, "trajectory CSV larger than 50 MB")
         safe = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(name).name) or "upload.csv"
         if not safe.lower().endswith(".csv"):
             raise HTTPException(422, f"trajectory file {name!r}: must be a .csv file")
+        body = await _read_limited(request, ctx.upload_max_bytes)
         folder = (ctx.session_dir or ctx.record_root) / "uploads"
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{len(list(folder.glob('*.csv'))):03d}_{safe}"
@@ -354,6 +412,7 @@ def attach(app, ctx: PanelContext):
             msg = str(e).replace(str(path), Path(name).name)
             code = 409 if msg.startswith("not allowed") else 422
             raise HTTPException(code, msg) from None
+        session_files.add(str(path))  # POST /trajectory may select it again
         ctx.events.add("trajectory_upload", file=Path(name).name, saved=str(path))
         return res
 
@@ -374,6 +433,7 @@ def attach(app, ctx: PanelContext):
     async def gains_set(request: Request):
         values = (await _json(request)).get("values", {})
         path = await asyncio.to_thread(call, write_gains, rt, ctx, values)
+        session_files.add(str(path))
         try:
             res = await asyncio.to_thread(call, rt.select, gains=str(path))
         except HTTPException:
@@ -388,7 +448,12 @@ def attach(app, ctx: PanelContext):
         from hydraulic_ftc.rig.virtual_bench import validate_faults
 
         values = (await _json(request)).get("set", {})
+        if not isinstance(values, dict):
+            raise HTTPException(422, "set: must be an object of fault name -> number")
         values = {k: v for k, v in values.items() if v is not None}
+        for k, v in values.items():  # numbers only: "1.5" is a typing slip, not 1.5
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise HTTPException(422, f"fault.{k}: must be a number, got {v!r:.40}")
         call(validate_faults, values)
         reply = await asyncio.to_thread(call, ctx.bench_control, {"op": "fault", "set": values})
         ctx.bench_status = dict(ctx.bench_status, faults=reply["faults"])
@@ -412,6 +477,8 @@ def attach(app, ctx: PanelContext):
 
     @panel.get("/api/events")
     def events(since: int = 0):
+        if since < 0:
+            raise HTTPException(422, f"since: an event number >= 0, got {since}")
         return {"events": ctx.events.events[since:], "n": len(ctx.events.events)}
 
     # ---- recordings ----
@@ -471,14 +538,45 @@ def attach(app, ctx: PanelContext):
     return app
 
 
+def _no_constant(name):
+    raise ValueError(f"{name} is not a number in JSON")
+
+
 async def _json(request) -> dict:
+    """The body as a JSON object: ``Content-Type: application/json`` (a ``text/plain`` form
+    post is not JSON), no NaN / Infinity; else 415 / 422 with a message."""
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    raw = await request.body()
+    if not raw.strip():
+        return {}
+    if ctype != "application/json":
+        raise HTTPException(415, "body: send JSON with Content-Type: application/json")
     try:
-        body = await request.json()
-    except ValueError:
-        raise HTTPException(422, "body: not valid JSON") from None
+        body = json.loads(raw, parse_constant=_no_constant)
+    except ValueError as e:
+        raise HTTPException(422, f"body: not valid JSON ({e})") from None
     if not isinstance(body, dict):
         raise HTTPException(422, "body: must be a JSON object")
     return body
+
+
+async def _read_limited(request, limit: int) -> bytes:
+    """The request body, refused with 413 as soon as it exceeds ``limit`` bytes: the
+    ``Content-Length`` first (nothing read), then while the chunks arrive."""
+    msg = f"trajectory CSV larger than {limit / 1e6:g} MB"
+    try:
+        declared = int(request.headers.get("content-length", "0"))
+    except ValueError:
+        raise HTTPException(400, "Content-Length: not a number") from None
+    if declared > limit:
+        raise HTTPException(413, msg)
+    parts, n = [], 0
+    async for chunk in request.stream():
+        n += len(chunk)
+        if n > limit:
+            raise HTTPException(413, msg)
+        parts.append(chunk)
+    return b"".join(parts)
 
 
 # ---- pieces used by the endpoints (plain functions, tested directly) ----------------------
@@ -506,7 +604,6 @@ class MonitorStream:
         self.next_k: int | None = None
 
     def next_batch(self) -> dict:
-        from hydraulic_ftc.rig import checks as ck
         from hydraulic_ftc.rig import columns as cl
 
         rec = self.ctx.rt.recorder
@@ -532,7 +629,7 @@ class MonitorStream:
         err = np.where((mode == 2) | (mode == 3), rows[:, cl.COL["x_meas"]]
                        - rows[:, cl.COL["x_ref"]], np.nan)
         out["error"] = _col(err)
-        out["latch"] = ck.reason_text(int(rows[-1, cl.C_LATCH]))
+        out["latch"] = self.ctx.rt.loop.reason_text(int(rows[-1, cl.C_LATCH]))
         ctx = self.ctx
         if ctx.truth is not None and ctx.bench_status.get("faults") is not None:
             cols = {c: rows[:, cl.COL[c]] for c in
@@ -617,29 +714,10 @@ def write_gains(rt, ctx: PanelContext, values: dict) -> Path:
 
 
 def tdms_complete_size(path: Path) -> int:
-    """Bytes of ``path`` up to the end of its last complete TDMS segment.
+    """Bytes up to the last complete TDMS segment (the readers' own function)."""
+    from hydraulic_ftc.identify.recording import tdms_complete_size as size
 
-    Walks the segments' 28-byte lead-ins ("TDSm", ToC mask, version, next-segment offset,
-    raw-data offset; NI's TDMS file format) without reading any data.
-    """
-    import struct
-
-    size = Path(path).stat().st_size
-    pos = 0
-    with open(path, "rb") as fh:
-        while pos + 28 <= size:
-            fh.seek(pos)
-            lead = fh.read(28)
-            if lead[:4] != b"TDSm":
-                break
-            toc = struct.unpack("<I", lead[4:8])[0]
-            fmt = ">Q" if toc & (1 << 6) else "<Q"  # kTocBigEndian
-            nxt = struct.unpack(fmt, lead[12:20])[0]
-            end = pos + 28 + nxt
-            if nxt == 0xFFFFFFFFFFFFFFFF or end > size:  # being written
-                break
-            pos = end
-    return pos
+    return size(path)
 
 
 def _read_upto(path: Path, size: int, chunk: int = 1 << 20):

@@ -151,6 +151,18 @@ class _Server:
         self.thread.join(timeout=5)
 
 
+SERVER_FILE = "server.json"
+
+
+def _write_server_file(session: Path, url: str, token: str) -> None:
+    """``SESSION/server.json`` (mode 0600, removed at exit): the panel's address and the
+    session's token, for scripts of the same user (``jq -r .token .../server.json``)."""
+    path = session / SERVER_FILE
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        json.dump({"url": url, "token": token, "pid": os.getpid()}, fh)
+
+
 def session_name() -> str:
     return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
 
@@ -162,10 +174,11 @@ def serve(opt: ServeOptions, out=print) -> dict:
     from hydraulic_ftc.panel.api import PanelContext, append_events_to_tdms, attach
     from hydraulic_ftc.rig.commands import Runtime
     from hydraulic_ftc.rig.controller import ControllerChoice
-    from hydraulic_ftc.rig.server import _is_loopback, make_app
+    from hydraulic_ftc.rig.server import _is_loopback, make_app, panel_url, session_token
 
-    token = opt.token or os.environ.get("HFTC_RIG_TOKEN") or None
-    if not _is_loopback(opt.host) and not token:
+    env_token = os.environ.get("HFTC_RIG_TOKEN") or None
+    token = session_token(opt.token, env_token)  # localhost too: a secret for each session
+    if not _is_loopback(opt.host) and opt.token is None and env_token is None:
         raise ConfigError(f"host: serving on {opt.host!r} needs a token (--token or "
                           "HFTC_RIG_TOKEN); nobody else may move the bench")
     if opt.backend not in ("virtual", "udp"):
@@ -212,15 +225,16 @@ def serve(opt: ServeOptions, out=print) -> dict:
             _scenario_playback(rt, ctx)
             threading.Thread(target=ctx.poll_bench, args=(stop_poll,), daemon=True,
                              name="hftc-bench-poll").start()
-        app = attach(make_app(rt, token), ctx)
+        app = attach(make_app(rt, token, opt.host), ctx)
         srv = _Server(app, opt.host, opt.port)
         port = srv.start()
-        shown = "127.0.0.1" if opt.host in ("0.0.0.0", "::") else opt.host
-        q = f"?token={token}" if token and not _is_loopback(opt.host) else ""
-        out(f"panel: http://{shown}:{port}/panel/{q}   (recording in {session}; Ctrl-C stops)")
+        url = panel_url(opt.host, port, token)
+        _write_server_file(session, url, token)
+        out(f"panel: {url}   (recording in {session}; Ctrl-C stops)")
         run_info = rt.run()
     finally:
         stop_poll.set()
+        (session / SERVER_FILE).unlink(missing_ok=True)
         if srv is not None:
             srv.stop()
         if rt is not None:
