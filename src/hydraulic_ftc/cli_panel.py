@@ -47,6 +47,12 @@ def serve(
     bench_port: Annotated[int | None, typer.Option(help="bench UDP port (virtual: a free "
                                                         "one)")] = None,
     listen_port: Annotated[int | None, typer.Option(help="runtime UDP port")] = None,
+    record_idle: Annotated[bool, typer.Option(
+        help="record the idle mode too (default: only armed / running / stopping and 10 s "
+             "after a latch; an idle hour then writes almost nothing)")] = False,
+    max_record_mb: Annotated[float | None, typer.Option(
+        help="the session's recording.tdms + .parquet at most [MB], then it latches "
+             "(\"recording limit\"); default: the settings' recording.max_mb (4000)")] = None,
 ) -> None:
     """Runtime + operator panel: open the printed address in a browser; Ctrl-C stops.
 
@@ -64,7 +70,8 @@ def serve(
                        scenario=scenario, trajectory=trajectory, duration_s=duration,
                        gains=gains, estimator=estimator, ranges=ranges, noise=noise,
                        seed=seed, bench_host=bench_host, bench_port=bench_port,
-                       listen_port=listen_port)
+                       listen_port=listen_port, record_idle=record_idle,
+                       max_record_mb=max_record_mb)
     try:
         run_serve(opt, out=lambda s: con.print(s, markup=False, highlight=False))
     except HftcError as e:

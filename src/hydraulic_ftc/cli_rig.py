@@ -16,6 +16,7 @@ import typer
 
 from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import ConfigError, HftcError
+from hydraulic_ftc.rig.settings import check_number, check_port, check_seed
 
 rig = typer.Typer(no_args_is_help=True, add_completion=False,
                   help="Real-time runtime at 1 kHz against a (virtual) bench (thesis app. E).")
@@ -41,9 +42,13 @@ def _hostport(s: str, name: str) -> tuple[str, int]:
         raise ConfigError(f"{name}: expected HOST:PORT, got {s!r}") from None
 
 
-def _settings(path, bench_port, listen_port, no_noise, bench_host=None, spawn=False):
+def _settings(path, bench_port, listen_port, no_noise, bench_host=None, spawn=False,
+              max_record_mb=None):
     from hydraulic_ftc.rig.settings import Link, load_settings
 
+    check_port(bench_port, "--bench-port")
+    check_port(listen_port, "--listen-port")
+    check_number(max_record_mb, "--max-record-mb", strict=True)
     st = load_settings(path)
     if spawn:  # a bench of our own: private ports, unless given (another run may hold them)
         if bench_port is None and st.link.bench_port == Link().bench_port:
@@ -54,12 +59,16 @@ def _settings(path, bench_port, listen_port, no_noise, bench_host=None, spawn=Fa
         ("bench_port", bench_port), ("listen_port", listen_port),
         ("bench_host", bench_host)) if v is not None})
     upd = {"link": link}
+    if max_record_mb is not None:
+        upd["recording"] = st.recording.model_copy(update={"max_mb": float(max_record_mb)})
     if no_noise:  # a noise-free plant can hold a value exactly: no frozen-sensor check
         upd["limits"] = st.limits.model_copy(update={"frozen_samples": 0})
+    from hydraulic_ftc.config.loader import validate_dict
     from hydraulic_ftc.rig.settings import RigSettings
 
-    return RigSettings.model_validate({**st.model_dump(), **{k: v.model_dump()
-                                                             for k, v in upd.items()}})
+    return validate_dict(RigSettings, {**st.model_dump(), **{k: v.model_dump()
+                                                            for k, v in upd.items()}},
+                         source="settings")
 
 
 def _spawn_bench(plant: Path | None, bench: Path | None, st, seed: int, noise: bool,
@@ -75,11 +84,20 @@ def _spawn_bench(plant: Path | None, bench: Path | None, st, seed: int, noise: b
     b = plant or bench
     if b is not None:
         cmd += ["--bench", str(b)]
-    log = subprocess.DEVNULL
-    if logdir is not None:
-        logdir.mkdir(parents=True, exist_ok=True)
-        log = (logdir / "virtual_bench.log").open("w")
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    from hydraulic_ftc.rig.bench_process import spawn
+
+    # with --parent: the bench dies with this process, SIGKILL included (PDEATHSIG)
+    return spawn(cmd, None if logdir is None else logdir / "virtual_bench.log")
+
+
+def _publish_bench(con, proc: subprocess.Popen, st, what: str) -> None:
+    """Say where the spawned bench listens and publish it for ``hftc rig bench-control``."""
+    from hydraulic_ftc.rig.bench_process import publish
+
+    publish(proc, (st.link.bench_host, st.link.bench_port), what)
+    con.print(f"virtual bench (pid {proc.pid}) control address "
+              f"{st.link.bench_host}:{st.link.bench_port}; `hftc rig bench-control status` "
+              "finds it", markup=False, highlight=False)
 
 
 def _stop_bench(proc: subprocess.Popen | None, st) -> None:
@@ -106,6 +124,20 @@ def _build_runtime(bench, scenario, trajectory, duration, gains, estimator, rang
                               gains=gains, estimator=estimator, ranges=ranges,
                               load_mode=load_mode, force_controller=force_controller)
     return Runtime(bench, choice, st, record_dir=record)
+
+
+def _wait_steady(loop, window_s: float = 0.25, timeout_s: float = 10.0) -> bool:
+    """Until a new measurement came in (nearly) every period of the last ``window_s``."""
+    from hydraulic_ftc.rig.loop import MI_SEQ
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        s0, k0 = int(loop.minfo[MI_SEQ]), loop.k
+        time.sleep(window_s)
+        ds, dk = int(loop.minfo[MI_SEQ]) - s0, loop.k - k0
+        if dk > 0 and ds >= 0.95 * dk:
+            return True
+    return False
 
 
 def _scenario_playback(rt, st, scenario, load_mode):
@@ -146,6 +178,9 @@ def run(
     listen_port: Annotated[int | None, typer.Option(help="runtime UDP port")] = None,
     after_latch_s: Annotated[float, typer.Option(help="keep running in the fault state "
                                                       "this long before exiting")] = 0.5,
+    max_record_mb: Annotated[float | None, typer.Option(
+        help="recording.tdms + .parquet at most [MB], then the run latches (\"recording "
+             "limit\"); default: the settings' recording.max_mb (4000)")] = None,
 ) -> None:
     """Run one trajectory in real time, headless: arm, start (approach), track, stop.
 
@@ -166,8 +201,14 @@ def run(
     try:
         if backend not in ("virtual", "udp"):
             raise ConfigError("backend: one of virtual, udp")
+        check_seed(seed)
+        check_number(after_latch_s, "--after-latch-s", hi=3600.0)
+        check_number(duration, "--duration", strict=True)
+        check_port(bench_port, "--bench-port")
+        check_port(listen_port, "--listen-port")
+        check_number(max_record_mb, "--max-record-mb", strict=True)
         st = _settings(settings, bench_port, listen_port, not noise, bench_host,
-                       spawn=backend == "virtual")
+                       spawn=backend == "virtual", max_record_mb=max_record_mb)
         sc = load_scenario(scenario)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed if seed is None else seed,
@@ -177,6 +218,7 @@ def run(
                             load_mode, force_controller, st, record)
         if backend == "virtual":
             _wait_bench(st, proc)
+            _publish_bench(con, proc, st, "hftc rig run")
             _scenario_playback(rt, st, scenario, load_mode)
         state = {"started": False, "t_latch": None}
 
@@ -193,6 +235,7 @@ def run(
             try:
                 while rt.loop.k < 200:
                     time.sleep(0.01)
+                _wait_steady(rt.loop)  # arm (the lost-datagram check) on a steady stream
                 rt.command("arm")
                 res = rt.command("start")
                 con.print(f"started: approach {res['approach_s']:.1f} s, then "
@@ -346,8 +389,15 @@ def virtual_bench(
     cpu: Annotated[int | None, typer.Option(help="pin to this CPU")] = None,
     fifo_priority: Annotated[int | None, typer.Option(help="SCHED_FIFO priority")] = None,
     spin_us: Annotated[float, typer.Option(help="busy wait before each deadline [us]")] = 150.0,
+    parent: Annotated[int | None, typer.Option(
+        help="exit when this process dies (set by the runtime that spawns it)",
+        hidden=True)] = None,
 ) -> None:
     """The virtual bench process: the simulator's plant on its own 1 kHz clock over UDP."""
+    if parent is not None:
+        from hydraulic_ftc.rig.bench_process import die_with_parent
+
+        die_with_parent(parent)
     from hydraulic_ftc.rig.virtual_bench import serve as serve_bench
 
     try:
@@ -374,12 +424,18 @@ def bench_control(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="fault NAME=VALUE (e.g. internal_leak_mm2=1.5)")] = None,
     scenario: Annotated[str | None, typer.Option(help="play: scenario name")] = None,
-    address: Annotated[str, typer.Option(help="bench HOST:PORT")] = "127.0.0.1:47010",
+    address: Annotated[str | None, typer.Option(
+        help="bench HOST:PORT (default: the bench the newest running `hftc rig run` / "
+             "`rig serve` started, else 127.0.0.1:47010)")] = None,
 ) -> None:
     """Send one control message to a running virtual bench (fault injection, status)."""
+    from hydraulic_ftc.rig.bench_process import published_address
     from hydraulic_ftc.rig.virtual_bench import control
 
     try:
+        if address is None:
+            pub = published_address()
+            address = f"{pub[0]}:{pub[1]}" if pub else "127.0.0.1:47010"
         req: dict = {"op": op}
         if set_:
             vals = {}

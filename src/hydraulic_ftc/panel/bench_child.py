@@ -2,31 +2,23 @@
 
 ``python -m hydraulic_ftc.panel.bench_child --port P --peer-port Q ...`` runs
 :func:`hydraulic_ftc.rig.virtual_bench.serve`. On Linux the child asks the kernel to send it
-SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``), so a killed panel never leaves a
-bench process behind; the parent also stops it explicitly (``shutdown`` control message,
-then SIGTERM, then SIGKILL).
+SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``,
+:func:`hydraulic_ftc.rig.bench_process.die_with_parent`, the mechanism ``hftc rig run``'s
+bench uses too), so a killed panel never leaves a bench process behind; the parent also
+stops it explicitly (``shutdown`` control message, then SIGTERM, then SIGKILL).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 
 
 def _die_with_parent(parent: int) -> None:
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
+    from hydraulic_ftc.rig.bench_process import die_with_parent
 
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() != parent:  # the parent died before prctl
-        os.kill(os.getpid(), signal.SIGTERM)
+    die_with_parent(parent)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import errno
 import json
 import os
 import socket
@@ -55,6 +56,8 @@ class ServeOptions:
     bench_port: int | None = None  # None: a free port (virtual) / the settings' (udp)
     listen_port: int | None = None
     lease_s: float = 10.0
+    record_idle: bool = False  # record while idle too (default: armed / running / stopping)
+    max_record_mb: float | None = None  # None: the settings' recording.max_mb
 
 
 def free_udp_port() -> int:
@@ -85,6 +88,8 @@ def _settings(opt: ServeOptions):
                 link[k] = v
     if not opt.noise:  # a noise-free plant can hold a value exactly: no frozen-sensor check
         d["limits"]["frozen_samples"] = 0
+    if opt.max_record_mb is not None:
+        d["recording"]["max_mb"] = float(opt.max_record_mb)
     from hydraulic_ftc.config.loader import validate_dict
 
     return validate_dict(RigSettings, d, source="settings")
@@ -93,7 +98,7 @@ def _settings(opt: ServeOptions):
 def _spawn_bench(opt: ServeOptions, st, seed: int, log_path: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "hydraulic_ftc.panel.bench_child",
            "--port", str(st.link.bench_port), "--peer-port", str(st.link.listen_port),
-           "--seed", str(seed), "--parent", str(os.getpid())]
+           "--seed", str(seed)]
     if not opt.noise:
         cmd.append("--no-noise")
     if st.timing.fifo_priority is not None:  # just below the runtime loop's, as `hftc rig run`
@@ -101,13 +106,9 @@ def _spawn_bench(opt: ServeOptions, st, seed: int, log_path: Path) -> subprocess
     b = opt.plant_bench or opt.bench
     if b is not None:
         cmd += ["--bench", str(b)]
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    log = log_path.open("w")
-    try:
-        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    finally:
-        log.close()
+    from hydraulic_ftc.rig.bench_process import spawn
+
+    return spawn(cmd, log_path)  # with --parent: it dies with this process (PDEATHSIG)
 
 
 def _stop_bench(proc: subprocess.Popen | None, addr) -> None:
@@ -163,6 +164,42 @@ def _write_server_file(session: Path, url: str, token: str) -> None:
         json.dump({"url": url, "token": token, "pid": os.getpid()}, fh)
 
 
+def check_options(opt: ServeOptions) -> None:
+    """Bad options -> ConfigError naming the option, before anything starts (issue 20)."""
+    from hydraulic_ftc.rig.settings import check_number, check_port, check_seed
+
+    check_port(opt.port, "--port", allow_zero=True)
+    check_port(opt.bench_port, "--bench-port")
+    check_port(opt.listen_port, "--listen-port")
+    check_seed(opt.seed)
+    check_number(opt.duration_s, "--duration", strict=True)
+    check_number(opt.max_record_mb, "--max-record-mb", strict=True)
+    root = Path(opt.record_root)
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"--record-root: {root} is a file, not a folder")
+    probe = root
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"--record-root: cannot create or write {root} ({probe} is not "
+                          "writable)")
+    if opt.port:  # 0: any free port
+        fam = socket.AF_INET6 if ":" in opt.host else socket.AF_INET
+        s = socket.socket(fam, socket.SOCK_STREAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn does
+            s.bind((opt.host, opt.port))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                raise ConfigError(f"--port: {opt.host}:{opt.port} is in use by another "
+                                  "program (choose another --port, or 0 for a free one)"
+                                  ) from None
+            raise ConfigError(f"--host/--port: cannot listen on {opt.host}:{opt.port}: "
+                              f"{e.strerror or e}") from None
+        finally:
+            s.close()
+
+
 def session_name() -> str:
     return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
 
@@ -183,6 +220,7 @@ def serve(opt: ServeOptions, out=print) -> dict:
                           "HFTC_RIG_TOKEN); nobody else may move the bench")
     if opt.backend not in ("virtual", "udp"):
         raise ConfigError("backend: one of virtual, udp")
+    check_options(opt)
     st = _settings(opt)
     bench = load_bench(opt.bench)
     sc = load_scenario(opt.scenario)
@@ -191,7 +229,10 @@ def serve(opt: ServeOptions, out=print) -> dict:
     while session.exists():
         time.sleep(1.0)
         session = root / session_name()
-    session.mkdir(parents=True)
+    try:
+        session.mkdir(parents=True)
+    except OSError as e:
+        raise ConfigError(f"--record-root: cannot create {session}: {e.strerror or e}") from None
     addr = (st.link.bench_host, st.link.bench_port)
     proc = None
     srv = None
@@ -209,7 +250,9 @@ def serve(opt: ServeOptions, out=print) -> dict:
                                   estimator=opt.estimator, ranges=opt.ranges,
                                   load_mode=opt.load_mode,
                                   force_controller=opt.force_controller)
-        rt = Runtime(bench, choice, st, record_dir=session)
+        # records armed / running / stopping (and 10 s of a latch), idle only when asked;
+        # capped by recording.max_mb, stopped before the disk is full (issue 20)
+        rt = Runtime(bench, choice, st, record_dir=session, record_idle=opt.record_idle)
         plant = load_bench(opt.plant_bench or opt.bench) if opt.backend == "virtual" else None
         ctx = PanelContext(rt=rt, record_root=root, session_dir=session, token=token,
                            bench_addr=addr if opt.backend == "virtual" else None,
@@ -222,6 +265,9 @@ def serve(opt: ServeOptions, out=print) -> dict:
         if opt.backend == "virtual":
             ctx.bench_status = dict(_wait_bench(proc, addr, session / "virtual_bench.log"),
                                     reachable=True)
+            from hydraulic_ftc.rig.bench_process import publish
+
+            publish(proc, addr, "hftc rig serve")  # for `hftc rig bench-control`
             _scenario_playback(rt, ctx)
             threading.Thread(target=ctx.poll_bench, args=(stop_poll,), daemon=True,
                              name="hftc-bench-poll").start()

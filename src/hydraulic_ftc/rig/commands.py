@@ -36,11 +36,10 @@ import numpy as np
 from hydraulic_ftc.config import Bench, load_bench
 from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.physics import indices as ix
-from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig.controller import ControllerChoice, build
 from hydraulic_ftc.rig.loop import RigLoop, UdpBackend
-from hydraulic_ftc.rig.recorder import Recorder
+from hydraulic_ftc.rig.recorder import Policy, Recorder
 from hydraulic_ftc.rig.settings import RigSettings
 
 MONITOR_COLUMNS = ("seq", "t", "mode", "latch_reason", "traj_t", "x_meas", "v_meas", "p1_meas",
@@ -54,7 +53,8 @@ class Runtime:
 
     def __init__(self, bench: Bench | str | Path | None, choice: ControllerChoice,
                  settings: RigSettings | None = None, record_dir: str | Path | None = None,
-                 backend=None, clock=None, recorder_keep: bool = False):
+                 backend=None, clock=None, recorder_keep: bool = False,
+                 record_idle: bool = True):
         self.bench = bench if isinstance(bench, Bench) else load_bench(bench)
         self.settings = settings or RigSettings()
         self.choice = choice
@@ -66,8 +66,12 @@ class Runtime:
         self.meta = {"bench": self.bench.name, "sample_period_s": dt,
                      "controller": self.controller.meta, "settings": self.settings.model_dump()}
         writer = rs.writer if record_dir is not None and not recorder_keep else "thread"
+        # what is written, how much, and the free space kept (issue 20): ``rig serve``
+        # records the idle mode only when asked and a latched session 10 s after the latch
+        policy = Policy(record_idle=record_idle, fault_s=None if record_idle else 10.0,
+                        max_bytes=rs.max_mb * 1e6, min_free_bytes=rs.min_free_mb * 1e6)
         self.recorder = Recorder(record_dir, cap, rs.flush_s, rs.tdms, rs.parquet, self.meta,
-                                 keep=recorder_keep, writer=writer)
+                                 keep=recorder_keep, writer=writer, policy=policy)
         self.loop = RigLoop(self.bench, self.settings, self.backend, self.controller,
                             self.recorder, clock=clock)
         self.lock = threading.Lock()
@@ -109,7 +113,7 @@ class Runtime:
         row = self.recorder.ring[(h - 1) % self.recorder.ring.shape[0], _MON_IDX]
         out = {c: float(v) for c, v in zip(MONITOR_COLUMNS, row, strict=True)}
         out["mode_name"] = ("idle", "armed", "running", "stopping", "fault")[int(out["mode"])]
-        out["latch"] = ck.reason_text(out["latch_reason"])
+        out["latch"] = self.loop.reason_text(out["latch_reason"])
         return out
 
     # ---- running ----
@@ -133,8 +137,17 @@ class Runtime:
             rec = self.recorder.close()
             for s, h in old.items():
                 signal.signal(s, h)
-        return {"signal": received[0] if received else None, "wall_s": time.monotonic() - t0,
-                "recording": rec, "stats": dataclasses.asdict(self.loop.stats)}
+        sig = received[0] if received else None
+        mode = self.loop.mode
+        if sig is not None:
+            stop = f"interrupted by {sig} in mode {mode}"
+        elif mode == "fault":
+            stop = "latched: " + "; ".join(x["reason"] for x in self.loop.latches[:1])
+        else:
+            stop = f"stopped in mode {mode}"
+        return {"signal": sig, "wall_s": time.monotonic() - t0, "mode_at_exit": mode,
+                "stop_reason": stop, "recording": rec,
+                "stats": dataclasses.asdict(self.loop.stats)}
 
     def _shutdown_outputs(self) -> None:
         """Leaving the loop: the safe command, a few times (the bench watchdog backs it up)."""
@@ -198,6 +211,9 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
     out: dict = {"samples_run": int(rt.loop.stats.samples), "samples_recorded": int(len(d["seq"]))}
     seq = d["seq"]
     out["sequence_gaps"] = int(np.count_nonzero(np.diff(seq) != 1.0)) if len(seq) > 1 else 0
+    rec_info = run_info.get("recording") or {}
+    if rec_info.get("rows_not_recorded"):  # the policy left rows out: the ring's own count
+        out["sequence_gaps"] = int(rec_info.get("seq_gaps") or 0)
     if np.count_nonzero(moving) > 1:
         have_truth = bool(np.all(np.isfinite(d["x"][moving])))
         m = {"t": d["traj_t"][moving], "x_ref": d["x_ref"][moving],
@@ -220,6 +236,8 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
     lat = d["lateness"] * 1e6
     comp = d["compute"] * 1e6
     q = (50, 99, 99.9)
+    if len(seq) == 0:  # nothing recorded (rig serve, idle the whole session)
+        lat = comp = np.zeros(1)
     out["timing_us"] = {
         "lateness": {f"p{p:g}": float(np.percentile(lat, p)) for p in q} | {
             "max": float(lat.max())},
@@ -235,7 +253,11 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
                    "bench_stalls": int(d["bench_stalls"].max()) if len(seq) else 0,
                    "bench_watchdog_samples": int(np.count_nonzero(d["health"].astype(int) & 2))}
     out["latches"] = rt.loop.latches
-    out["final_mode"] = rt.loop.mode
+    # the truth after a signal: the loop was stopped from outside, the valves sent the safe
+    # command; the mode it was in is kept (issue 20: this said "running" after SIGTERM)
+    out["final_mode"] = "interrupted" if run_info.get("signal") else rt.loop.mode
+    out["mode_at_exit"] = run_info.get("mode_at_exit", rt.loop.mode)
+    out["stop_reason"] = run_info.get("stop_reason")
     out["realtime"] = rt.loop.realtime
     out["run"] = {k: v for k, v in run_info.items() if k != "recording"}
     out["recording"] = run_info.get("recording")

@@ -46,6 +46,7 @@ from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig import protocol as pr
 from hydraulic_ftc.rig.controller import RigController, pause_estimation, step, supervise
+from hydraulic_ftc.rig.recorder import FAULT_TEXT
 from hydraulic_ftc.rig.rt import GcPaused, monotonic_ns, request_realtime, sleep_until
 from hydraulic_ftc.rig.settings import RigSettings
 
@@ -464,6 +465,7 @@ class RigLoop:
         self._stop = False
         self.k = 0
         self.latches: list[dict] = []
+        self.latch_text: str | None = None
         self.realtime: dict = {}
         self.stats = LoopStats(latches=self.latches)
         self.on_start = None  # callback(delay_s) after a start (e.g. scenario playback)
@@ -601,6 +603,7 @@ class RigLoop:
         self.ri[RI_LATECNT] = 0
         self.late_ring[:] = 0
         sv.reset(self.ss)  # the operator's explicit reset of the one latch
+        self.latch_text = None
         self.ri[RI_MODE] = IDLE
         return {"mode": self.mode}
 
@@ -612,22 +615,32 @@ class RigLoop:
     def _cmd_status(self) -> dict:
         return self.status()
 
-    def _latch(self, reason: int) -> None:
-        """Latch from Python (E-stop, recorder): safe command from this very sample on."""
+    def _latch(self, reason: int, text: str | None = None) -> None:
+        """Latch from Python (E-stop, recorder): safe command from this very sample on.
+
+        ``text``: the display text when it says more than the code's (the recorder's
+        "disk space" / "recording limit" under the supervisor's code 12, external)."""
         if int(self.ri[RI_MODE]) != FAULT:
             sv.trip(self.ss, int(reason), -1)
-            reason = int(self.ss[sv.SS_REASON])
+            latched = int(self.ss[sv.SS_REASON])
             self.ri[RI_MODE] = FAULT
-            self.ri[RI_LATCH] = reason
+            self.ri[RI_LATCH] = latched
             self.ri[RI_NLATCH] += 1
+            self.latch_text = text if (text and latched == int(reason)) else None
             self.latches.append({"sample": int(self.k), "t_s": self.k * self.dt,
-                                 "reason": ck.reason_text(reason),
+                                 "reason": self.reason_text(latched),
                                  "supervisor": sv.status(self.ss)})
+
+    def reason_text(self, code: int) -> str:
+        """The display text of the latch reason ``code`` (this latch's own, if it has one)."""
+        if self.latch_text and int(code) == int(self.ri[RI_LATCH]):
+            return self.latch_text
+        return ck.reason_text(code)
 
     def status(self) -> dict:
         reason = int(self.ri[RI_LATCH])
         y = self.rp[ck.RP_GAIN:ck.RP_GAIN + 8] * self.raw + self.rp[ck.RP_OFFSET:ck.RP_OFFSET + 8]
-        return {"mode": self.mode, "sample": int(self.k), "latch_reason": ck.reason_text(reason),
+        return {"mode": self.mode, "sample": int(self.k), "latch_reason": self.reason_text(reason),
                 "latch_code": reason, "latch_name": sv.REASON_NAMES.get(reason, "?"),
                 "latches": int(self.ri[RI_NLATCH]),
                 "ref_index": int(self.ri[RI_KREF]), "ref_samples": int(self.ri[RI_NREF]),
@@ -666,6 +679,7 @@ class RigLoop:
         self.warmup()
         rec = self.recorder
         ring = rec.ring
+        fault = getattr(rec, "fault", np.zeros(1, dtype=np.int64))
         cap = ring.shape[0]
         period = self.period_ns
         clock = self.clock
@@ -704,6 +718,10 @@ class RigLoop:
                         k_row = -1
                     else:
                         k_row = k % cap
+                    if fault[0] != 0 and self.ri[RI_MODE] != IDLE:
+                        # the writer stopped (disk space, size limit, error): no run goes on
+                        # unrecorded (code 12, the writer's reason as its text)
+                        self._latch(ck.R_RECORDER, FAULT_TEXT.get(int(fault[0])))
                     lateness = wake - deadline
                     mode_before = int(self.ri[RI_MODE])
                     enable = rig_step(k, lateness, prev_fl, wake - last_arrival, n_new,

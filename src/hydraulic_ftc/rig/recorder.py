@@ -30,6 +30,7 @@ between processes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -47,14 +48,52 @@ K_HEAD = 0  # rows published by the loop
 K_TAIL = 1  # rows taken by the writer
 K_WRITTEN = 2  # rows in the files
 K_GAPS = 3  # sequence-number gaps seen by the writer
+K_FAULT = 4  # why the writer stopped writing (FAULT_*); the loop latches on it
+K_SKIPPED = 5  # rows not written by the recording policy (idle, long fault)
+K_DROPPED = 6  # rows taken but not written after the writer stopped (disk space, limit)
 N_COUNTERS = 8
+
+FAULT_NONE, FAULT_DISK, FAULT_LIMIT, FAULT_ERROR = 0, 1, 2, 3
+# the latch's display text when the writer stops (the supervisor's code 12, "external")
+FAULT_TEXT = {FAULT_DISK: "disk space", FAULT_LIMIT: "recording limit",
+              FAULT_ERROR: "recorder error"}
+MODE_IDLE, MODE_FAULT = 0, 4  # rig.loop's mode numbers (the "mode" column)
+
+
+def free_bytes(path: Path) -> int:
+    """Free space for this user on the file system holding ``path`` (or its parent)."""
+    p = Path(path)
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    st = os.statvfs(p)
+    return st.f_bavail * st.f_frsize
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """What the writer writes (issue 20: ``hftc rig serve`` wrote ~65 MB/min while idle).
+
+    ``record_idle``: rows of the idle mode too (``hftc rig run``: yes; ``rig serve``: only
+    when asked, ``--record-idle``); ``fault_s``: a latched run is recorded this long after
+    the latch, then no more until the mode changes; ``max_bytes``: the two files together at
+    most (one block, ~2 s, over at worst), then the writer stops and the loop latches
+    ("recording limit"); ``min_free_bytes``: before each block the file system must keep
+    this much free after it, else the writer stops and the loop latches ("disk space")."""
+
+    record_idle: bool = True
+    fault_s: float | None = None
+    max_bytes: float | None = None
+    min_free_bytes: float | None = None
 
 
 class _Drain:
     """Takes published rows out of the ring and appends them to the files (any host)."""
 
     def __init__(self, ring: np.ndarray, counters: np.ndarray, outdir: Path | None,
-                 tdms: bool, parquet: bool, meta: dict, block_rows: int, keep: bool):
+                 tdms: bool, parquet: bool, meta: dict, block_rows: int, keep: bool,
+                 policy: Policy | None = None):
+        self.policy = policy or Policy()
+        self._last_active_seq = -np.inf  # seq of the newest row neither idle nor fault
         self.ring = ring
         self.k = counters
         self.outdir = outdir
@@ -96,9 +135,23 @@ class _Drain:
             self.paths["parquet"] = self.outdir / "recording.parquet"
             self._pq = pq.ParquetWriter(str(self.paths["parquet"]), self._schema)
 
+    def _stop_writing(self, why: int, text: str) -> None:
+        self.k[K_FAULT] = why
+        self.error = self.error or text
+
     def write_block(self, block: np.ndarray) -> None:
         if block.shape[0] == 0:
             return
+        pol = self.policy
+        if self.outdir is not None and pol.min_free_bytes is not None:
+            need = block.nbytes * 2 + pol.min_free_bytes  # both files, uncompressed at worst
+            free = free_bytes(self.outdir)
+            if free < need:
+                self._stop_writing(FAULT_DISK, f"disk space: {free / 1e6:.0f} MB free on the "
+                                   f"recording's file system, recording.min_free_mb is "
+                                   f"{pol.min_free_bytes / 1e6:.0f}; the recording stopped")
+                self.k[K_DROPPED] += block.shape[0]
+                return
         if self.keep:
             self.blocks.append(block)
         if self._tdms is not None:
@@ -123,6 +176,36 @@ class _Drain:
             arrays = [pa.array(block[:, i]) for i in range(cl.N_COLS)]
             self._pq.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
         self.k[K_WRITTEN] += block.shape[0]
+        if pol.max_bytes is not None and self.paths:
+            size = sum(p.stat().st_size for p in self.paths.values() if p.exists())
+            if size >= pol.max_bytes:
+                self._stop_writing(FAULT_LIMIT, f"recording limit: the files reached "
+                                   f"{size / 1e6:.0f} MB (recording.max_mb "
+                                   f"{pol.max_bytes / 1e6:.0f}); the recording stopped")
+
+    def _policy_rows(self, block: np.ndarray) -> np.ndarray:
+        """The rows the policy writes (idle rows only if asked; a fault ``fault_s`` long)."""
+        pol = self.policy
+        if pol.record_idle and pol.fault_s is None:
+            return block
+        mode = block[:, cl.C_MODE]
+        keep = np.ones(block.shape[0], dtype=bool)
+        if not pol.record_idle:
+            keep &= mode != MODE_IDLE
+        if pol.fault_s is not None:
+            seq = block[:, cl.C_SEQ]
+            active = (mode != MODE_IDLE) & (mode != MODE_FAULT)
+            last = np.maximum.accumulate(np.where(active, seq, -np.inf))
+            last = np.maximum(last, self._last_active_seq)
+            if active.any():
+                self._last_active_seq = float(seq[active][-1])
+            rows = pol.fault_s / float(self.meta.get("sample_period_s", 0.001))
+            keep &= ~((mode == MODE_FAULT) & (seq - last > rows))
+        n_skip = int(block.shape[0] - np.count_nonzero(keep))
+        if n_skip:
+            self.k[K_SKIPPED] += n_skip
+            return block[keep]
+        return block
 
     def take(self) -> None:
         """Copy the published rows out of the ring (checking sequence numbers)."""
@@ -143,8 +226,13 @@ class _Drain:
         gaps += int(np.count_nonzero(np.diff(seq) != 1.0))
         self.k[K_GAPS] += gaps
         self.last_seq = int(seq[-1])
-        self._pending.append(block)
-        self._pending_rows += block.shape[0]
+        if self.k[K_FAULT] != FAULT_NONE:  # stopped writing: take (the loop goes on), drop
+            self.k[K_DROPPED] += block.shape[0]
+            return
+        block = self._policy_rows(block)
+        if block.shape[0]:
+            self._pending.append(block)
+            self._pending_rows += block.shape[0]
 
     def flush(self, force: bool = False) -> None:
         if self._pending and (force or self._pending_rows >= self.block_rows):
@@ -154,24 +242,24 @@ class _Drain:
             self.write_block(block)
 
     def step(self) -> None:
-        """One wake-up of the writer; after an error it stops taking rows (the loop's
-        overflow latch then ends the run rather than lose rows silently)."""
-        if self.error is not None:
-            return
+        """One wake-up of the writer. After an error, a full disk or the size limit it
+        stops writing (``K_FAULT`` says why; the loop latches on it, never silently) and
+        only takes the rows, so that the loop runs on in the fault state."""
         try:
             self.take()
-            self.flush()
+            if self.k[K_FAULT] == FAULT_NONE:
+                self.flush()
         except Exception as e:
-            self.error = f"{type(e).__name__}: {e}"
+            self._stop_writing(FAULT_ERROR, f"{type(e).__name__}: {e}")
 
     def finish(self) -> None:
         """Everything published into the files, files closed."""
-        if self.error is None:
-            try:
-                self.take()
+        try:
+            self.take()
+            if self.k[K_FAULT] == FAULT_NONE:
                 self.flush(force=True)
-            except Exception as e:
-                self.error = f"{type(e).__name__}: {e}"
+        except Exception as e:
+            self._stop_writing(FAULT_ERROR, f"{type(e).__name__}: {e}")
         for name in ("_tdms", "_pq"):
             f = getattr(self, name)
             if f is not None:
@@ -184,10 +272,61 @@ class _Drain:
     def result(self) -> dict:
         return {"rows_written": int(self.k[K_WRITTEN]), "first_seq": self.first_seq,
                 "last_seq": self.last_seq, "seq_gaps": int(self.k[K_GAPS]),
-                "error": self.error}
+                "rows_not_recorded": int(self.k[K_SKIPPED]),
+                "rows_dropped": int(self.k[K_DROPPED]),
+                "stopped": FAULT_TEXT.get(int(self.k[K_FAULT])), "error": self.error}
 
 
-def _map(path: str, capacity: int, mode: str) -> tuple[np.memmap, np.ndarray, np.ndarray]:
+def ring_bytes(capacity: int) -> int:
+    """Size of the shared ring file for ``capacity`` rows (ring + counters) [bytes]."""
+    return (int(capacity) * cl.N_COLS + N_COUNTERS) * 8
+
+
+class _Fd:
+    """A file descriptor handed to the spawned writer (duplicated into it by
+    multiprocessing, as it does for pipes); the file itself has no name any more."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+
+    def __reduce__(self):
+        from multiprocessing import reduction
+
+        return _rebuild_fd, (reduction.DupFd(self.fd),)
+
+
+def _rebuild_fd(dup) -> int:
+    return dup.detach()
+
+
+def shm_ring(capacity: int) -> int:
+    """An open, already unlinked file of the ring's size under ``/dev/shm`` (its fd).
+
+    The name exists only between ``mkstemp`` and ``unlink`` (microseconds): a killed or
+    failed run leaves nothing there (issue 20: a ``rig run`` that failed before its writer
+    started left a 26 MB ``hftc-ring-*`` each time). The free space is checked first."""
+    from hydraulic_ftc.errors import ConfigError
+
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
+    need = ring_bytes(capacity)
+    st = os.statvfs(shm or tempfile.gettempdir())
+    free = st.f_bavail * st.f_frsize
+    if need > free // 2:
+        raise ConfigError(f"recording.ring_seconds: the ring needs {need / 1e6:.0f} MB in "
+                          f"{shm or tempfile.gettempdir()}, {free / 1e6:.0f} MB are free "
+                          "(use less than half of it: shorten ring_seconds)")
+    fd, path = tempfile.mkstemp(prefix="hftc-ring-", suffix=".f64", dir=shm)
+    try:
+        os.unlink(path)
+        os.ftruncate(fd, need)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _map(path, capacity: int, mode: str) -> tuple[np.memmap, np.ndarray, np.ndarray]:
+    """Map the ring file (``path``: a name or an open file of the right size)."""
     mm = np.memmap(path, dtype=np.float64, mode=mode,
                    shape=(int(capacity) * cl.N_COLS + N_COUNTERS,))
     ring = mm[:int(capacity) * cl.N_COLS].reshape(int(capacity), cl.N_COLS)
@@ -195,8 +334,9 @@ def _map(path: str, capacity: int, mode: str) -> tuple[np.memmap, np.ndarray, np
     return mm, ring, counters
 
 
-def _writer_main(path: str, capacity: int, outdir: str, flush_s: float, tdms: bool,
-                 parquet: bool, meta: dict, block_rows: int, conn) -> None:
+def _writer_main(fd: int, capacity: int, outdir: str, flush_s: float, tdms: bool,
+                 parquet: bool, meta: dict, block_rows: int, conn,
+                 policy: Policy | None = None) -> None:
     """The writer process: drain until told to stop or the runtime process is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the runtime decides when to stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -204,16 +344,14 @@ def _writer_main(path: str, capacity: int, outdir: str, flush_s: float, tdms: bo
         os.nice(5)  # below the loop (SCHED_OTHER writer, SCHED_FIFO loop where allowed)
     except OSError:
         pass
-    mm, ring, counters = _map(path, capacity, "r+")
-    try:
-        os.unlink(path)  # both ends have it mapped: nothing is left behind, even on a kill
-    except OSError:
-        pass
-    drain = _Drain(ring, counters, Path(outdir), tdms, parquet, meta, block_rows, False)
+    with os.fdopen(fd, "r+b") as f:  # the ring's file, unlinked already (no name)
+        mm, ring, counters = _map(f, capacity, "r+")
+    drain = _Drain(ring, counters, Path(outdir), tdms, parquet, meta, block_rows, False,
+                   policy)
     try:
         drain.open()
     except Exception as e:
-        drain.error = f"{type(e).__name__}: {e}"
+        drain._stop_writing(FAULT_ERROR, f"{type(e).__name__}: {e}")
     try:
         conn.send({"ready": True, "paths": {k: str(v) for k, v in drain.paths.items()},
                    "error": drain.error})
@@ -241,7 +379,8 @@ class Recorder:
 
     def __init__(self, outdir: str | Path | None, capacity: int, flush_s: float = 0.25,
                  tdms: bool = True, parquet: bool = True, meta: dict | None = None,
-                 block_rows: int = 2000, keep: bool = False, writer: str = "auto"):
+                 block_rows: int = 2000, keep: bool = False, writer: str = "auto",
+                 policy: Policy | None = None):
         self.outdir = None if outdir is None else Path(outdir)
         if writer == "auto":
             writer = "process" if self.outdir is not None and not keep else "thread"
@@ -250,6 +389,15 @@ class Recorder:
         if writer == "process" and (self.outdir is None or keep):
             raise ValueError("writer: a writer process needs an output folder and keep=False")
         self.writer = writer
+        self.policy = policy or Policy()
+        if self.outdir is not None and self.policy.min_free_bytes is not None:
+            free = free_bytes(self.outdir)
+            if free < self.policy.min_free_bytes:
+                from hydraulic_ftc.errors import ConfigError
+
+                raise ConfigError(f"recording.min_free_mb: {free / 1e6:.0f} MB free on the "
+                                  f"file system of {self.outdir}, the recording needs "
+                                  f"{self.policy.min_free_bytes / 1e6:.0f} MB kept free")
         self.capacity = int(capacity)
         self.flush_s = flush_s
         self.block_rows = block_rows
@@ -263,21 +411,21 @@ class Recorder:
         self._conn = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._fd = None
         if writer == "process":
-            shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
-            fd, self._path = tempfile.mkstemp(prefix="hftc-ring-", suffix=".f64", dir=shm)
-            os.close(fd)
-            self._mm, self.ring, self._k = _map(self._path, capacity, "w+")
+            self._fd = shm_ring(capacity)  # no name in /dev/shm: nothing left on any exit
+            with os.fdopen(os.dup(self._fd), "r+b") as f:
+                self._mm, self.ring, self._k = _map(f, capacity, "r+")
             self._drain = None
         else:
-            self._path = None
             self.ring = np.zeros((self.capacity, cl.N_COLS))
             self._k = np.zeros(N_COUNTERS, dtype=np.int64)
             self._drain = _Drain(self.ring, self._k, self.outdir, tdms, parquet, self.meta,
-                                 block_rows, keep)
+                                 block_rows, keep, self.policy)
         self.ring.fill(0.0)  # touch every page now, not in the 1 kHz loop
         self.head = self._k[K_HEAD:K_HEAD + 1]  # views: the loop writes head, reads tail
         self.tail = self._k[K_TAIL:K_TAIL + 1]
+        self.fault = self._k[K_FAULT:K_FAULT + 1]  # the loop latches when it is set
 
     @property
     def rows_written(self) -> int:
@@ -309,11 +457,13 @@ class Recorder:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         self._proc = ctx.Process(target=_writer_main, name="hftc-recorder", daemon=False,
-                                 args=(self._path, self.capacity, str(self.outdir),
+                                 args=(_Fd(self._fd), self.capacity, str(self.outdir),
                                        self.flush_s, self._tdms, self._parquet, self.meta,
-                                       self.block_rows, child))
+                                       self.block_rows, child, self.policy))
         self._proc.start()
         child.close()
+        os.close(self._fd)  # the writer has its own copy; the mapping keeps the memory
+        self._fd = None
         self._conn = parent
         hello = self._recv(60.0)
         if hello is None:
@@ -336,8 +486,6 @@ class Recorder:
         if self._proc is not None and self._proc.is_alive():
             self._proc.kill()
             self._proc.join(5)
-        if self._path is not None and os.path.exists(self._path):
-            os.unlink(self._path)
 
     def _run(self) -> None:
         while not self._stop.wait(self.flush_s):
@@ -351,6 +499,9 @@ class Recorder:
                 self._thread.join()
             self._drain.finish()
             return self._drain.result()
+        if self._fd is not None:  # never started: the memory goes with the mapping
+            os.close(self._fd)
+            self._fd = None
         if self._result is not None and "rows_written" in self._result:
             return self._result  # closed before
         res = None

@@ -262,6 +262,8 @@ class BenchServer:
     play_start_tick: int = 0
     overrides: dict = field(default_factory=dict)
     realtime: dict = field(default_factory=dict)
+    play_error: str | None = None
+    _play_gen: int = 0
 
     def handle_control(self, msg: pr.Message, addr) -> None:
         req = msg.fields["payload"]
@@ -282,6 +284,7 @@ class BenchServer:
                     "skipped_periods": self.skipped, "watchdog_trips": self.watchdog_trips,
                     "watchdog_active": not self._cmd_alive(), "last_cmd_seq": self.last_cmd_seq,
                     "faults": pl.faults_now(), "playing": self.play is not None,
+                    "play_error": self.play_error,
                     "x_m": float(pl.s[ix.X_POS]), "realtime": self.realtime}
         if op == "fault":
             cols = validate_faults(req.get("set", {}))
@@ -290,15 +293,33 @@ class BenchServer:
             return {"faults": pl.faults_now()}
         if op == "clear":
             self.overrides.clear()
+            self._play_gen += 1
             self.play = None
             pl.sched[:] = pl.base_sched
             return {"faults": pl.faults_now()}
         if op == "play":
-            sched = scenario_plant_schedule(pl.bench, req["scenario"], req.get("duration_s"),
-                                            pl.dt, req.get("load_mode"))
-            self.play = sched
-            self.play_start_tick = pl.ticks + int(round(float(req.get("delay_s", 0.0)) / pl.dt))
-            return {"samples": int(sched.shape[0]), "start_tick": self.play_start_tick}
+            # built in a thread: building a 60 s schedule takes 30-40 ms, which in this
+            # loop was a bench stall right at the start, and the runtime latched on "lost
+            # datagrams" (issue 20: the README's first `rig run` did at 0.244 s)
+            scenario = str(req["scenario"])
+            start = pl.ticks + int(round(float(req.get("delay_s", 0.0)) / pl.dt))
+            self._play_gen += 1
+            gen = self._play_gen
+
+            def build():
+                try:
+                    sched = scenario_plant_schedule(pl.bench, scenario, req.get("duration_s"),
+                                                    pl.dt, req.get("load_mode"))
+                except Exception as e:  # noqa: BLE001 - reported by status
+                    self.play_error = f"{type(e).__name__}: {e}"
+                    return
+                if gen == self._play_gen:  # not cleared meanwhile
+                    self.play_start_tick = start
+                    self.play = sched
+                    self.play_error = None
+
+            threading.Thread(target=build, daemon=True, name="hftc-bench-play").start()
+            return {"accepted": True, "start_tick": start}
         if op == "reset_plant":
             pl.reset(req.get("x0_m"))
             return {}
@@ -439,6 +460,10 @@ def serve(bench: Bench | str | Path | None = None, host: str = "127.0.0.1",
     bench_tick(plant.s.copy(), plant.lag.copy(), plant.zv.copy(), np.zeros(ix.N_MEAS), 0.0, 0.0,
                plant.sched, plant.p, plant.sp, plant.vb, plant.va, plant.h, plant.n_sub,
                *[np.empty(ix.N_STATE) for _ in range(5)], np.empty(4), np.zeros(ix.N_MEAS))
+    try:  # load what a "play" request uses now, not in the 1 kHz loop
+        scenario_plant_schedule(bench, "nominal", 10 * plant.dt, plant.dt)
+    except Exception:  # noqa: BLE001, S110 - a warm-up only; a real request reports
+        pass
     if ready is not None:
         ready(srv)
     try:
