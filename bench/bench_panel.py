@@ -18,6 +18,7 @@ import argparse
 import datetime as dt
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -64,6 +65,8 @@ def measure(seconds: float, fps: int | None) -> dict:
         port = _port()
         env = dict(os.environ)
         env["PYTHONPATH"] = str(HERE.parent / "src") + os.pathsep + env.get("PYTHONPATH", "")
+        token = secrets.token_urlsafe(24)  # the server's secret (issue 20): ours, to read it
+        env["HFTC_RIG_TOKEN"] = token
         log = (tmp / "serve.log").open("w")
         proc = subprocess.Popen(
             [sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig", "serve",
@@ -75,7 +78,7 @@ def measure(seconds: float, fps: int | None) -> dict:
             end = time.monotonic() + 300
             while True:
                 try:
-                    if _get(url + "/status")["sample"] > 100:
+                    if _get(url + f"/status?token={token}")["sample"] > 100:
                         break
                 except (OSError, ValueError, KeyError):
                     pass
@@ -88,7 +91,7 @@ def measure(seconds: float, fps: int | None) -> dict:
                     viewport={"width": 1500, "height": 1000})
                 ctx.set_default_timeout(60_000)
                 page = ctx.new_page()
-                page.goto(url + "/panel/" + (f"?fps={fps}" if fps else ""))
+                page.goto(url + f"/panel/?token={token}" + (f"&fps={fps}" if fps else ""))
                 page.wait_for_function("window.hftc.holder === true")
                 page.click("#btn-arm")
                 page.wait_for_function("document.getElementById('mode').textContent"

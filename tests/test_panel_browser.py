@@ -17,13 +17,17 @@ test is about (the latch itself is tested in the runtime's tests).
 
 from __future__ import annotations
 
+import http.server
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -59,8 +63,14 @@ def _free_tcp_port() -> int:
     return port
 
 
-def _get(url: str, timeout: float = 5.0):
-    with urllib.request.urlopen(url, timeout=timeout) as r:
+TOKEN: dict = {}  # the session's secret, read from the address `hftc rig serve` printed
+EARLIER_LATCHES: list = []  # latches of tests before the operator's path (summary check)
+
+
+def _get(url: str, timeout: float = 5.0, token: bool = True, method: str = "GET"):
+    headers = {"Authorization": f"Bearer {TOKEN['token']}"} if token and TOKEN else {}
+    req = urllib.request.Request(url, headers=headers, method=method)
+    with urllib.request.urlopen(req, timeout=timeout) as r:
         return json.loads(r.read())
 
 
@@ -74,22 +84,27 @@ def served(tmp_path_factory):
         [sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig", "serve",
          "--port", str(port), "--record-root", str(tmp / "rec"), "--settings",
          str(tmp / "settings.toml"), "--trajectory", "sine", "--duration", "40"],
-        stdout=log, stderr=subprocess.STDOUT, cwd=tmp)
+        stdout=log, stderr=subprocess.STDOUT, cwd=tmp,
+        env={k: v for k, v in os.environ.items() if k != "HFTC_RIG_TOKEN"})  # its own secret
     url = f"http://127.0.0.1:{port}"
     try:
         end = time.monotonic() + 300  # cold numba caches compile first
         while True:
             if proc.poll() is not None:
                 pytest.fail(f"hftc rig serve exited: {(tmp / 'serve.log').read_text()}")
+            m = re.search(r"panel: (http://\S+)", (tmp / "serve.log").read_text())
+            if m and not TOKEN:
+                TOKEN["panel_url"] = m.group(1)
+                TOKEN["token"] = m.group(1).split("?token=", 1)[1]
             try:
-                if _get(url + "/status")["sample"] > 100:
+                if TOKEN and _get(url + "/status")["sample"] > 100:
                     break
             except (OSError, ValueError, KeyError):
                 pass
             if time.monotonic() > end:
                 pytest.fail(f"hftc rig serve did not come up: {(tmp / 'serve.log').read_text()}")
             time.sleep(0.5)
-        yield {"url": url, "proc": proc, "tmp": tmp}
+        yield {"url": url, "proc": proc, "tmp": tmp, "panel_url": TOKEN["panel_url"]}
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -98,6 +113,7 @@ def served(tmp_path_factory):
             except subprocess.TimeoutExpired:
                 proc.kill()
         log.close()
+        TOKEN.clear()
 
 
 def _shot(page, name: str) -> None:
@@ -191,6 +207,159 @@ def _reset(page, reason: str, shot: str | None = None) -> None:
     page.wait_for_function("document.getElementById('mode').textContent === 'idle'")
 
 
+HOSTILE_PAGE = """<!doctype html><meta charset="utf-8"><title>a page the operator visits</title>
+<script>
+const T = %(target)s, TOK = %(token)s;
+window.results = {done: false, readable: [], ws: [], errors: 0, opaque: 0};
+async function attempt(name, url, opts) {
+  try {
+    const r = await fetch(url, opts);
+    if (r.type === "opaque") { window.results.opaque++; return; }
+    window.results.readable.push([name, r.status, (await r.text()).slice(0, 200)]);
+  } catch (e) { window.results.errors++; }
+}
+function socket(url) {
+  return new Promise((done) => {
+    const ws = new WebSocket(url);
+    ws.onopen = () => window.results.ws.push([url, "open"]);
+    ws.onmessage = (ev) => { window.results.ws.push([url, ev.data.slice(0, 80)]); ws.close(); };
+    ws.onclose = () => done();
+    setTimeout(done, 3000);
+  });
+}
+(async () => {
+  // once without the secret (what a page can do), once with it (as if it had leaked)
+  for (const tok of ["", TOK]) {
+    const q = tok ? "?token=" + encodeURIComponent(tok) : "";
+    const auth = tok ? {"Authorization": "Bearer " + tok} : {};
+    for (const p of ["/status", "/panel/api/state", "/panel/api/events"]) {
+      await attempt("read " + p, T + p + q, {});
+      await attempt("read+auth " + p, T + p, {headers: auth});
+    }
+    for (const c of %(commands)s) {
+      // a "simple" request: no preflight, the browser sends it and hides the answer
+      await attempt(c + " form", T + "/command/" + c + q, {method: "POST", mode: "no-cors",
+        headers: {"Content-Type": "text/plain"}, body: "{}"});
+      await attempt(c + " json", T + "/command/" + c, {method: "POST",
+        headers: {...auth, "Content-Type": "application/json"}, body: "{}"});
+    }
+    await attempt("lease", T + "/panel/api/lease" + q, {method: "POST", mode: "no-cors",
+      headers: {"Content-Type": "text/plain"}, body: '{"force": true, "label": "evil"}'});
+    await attempt("trajectory", T + "/trajectory" + q, {method: "POST", mode: "no-cors",
+      headers: {"Content-Type": "text/plain"}, body: '{"trajectory": "pulse"}'});
+    for (const p of ["/monitor", "/panel/monitor"]) await socket(T.replace("http", "ws") + p + q);
+  }
+  window.results.done = true;
+})();
+</script>"""
+
+
+def _hostile_server(page_html: str):
+    """A second origin: http.server on another local port serving the attacker's page."""
+
+    class H(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - http.server's name
+            body = page_html.encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *a):
+            pass
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), H)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    return srv
+
+
+def _attack(page, hostile_url: str) -> dict:
+    page.goto(hostile_url)
+    page.wait_for_function("window.results && window.results.done", timeout=120_000)
+    return page.evaluate("window.results")
+
+
+def test_a_hostile_page_cannot_arm_start_stop_or_read_the_bench(served, tmp_path):
+    """Issue 20: any page the operator visited could arm, start or stop the bench (a
+    text/plain POST from another origin was accepted) and read the WebSocket stream; a
+    DNS-rebinding page (Host: evil.example) likewise. A page served from a second origin
+    (another local port, and the name evil.example resolved to 127.0.0.1 by the browser)
+    tries every way in, without and with the session's secret; the runtime's mode shows
+    nothing changed and the page read nothing."""
+    url = served["url"]
+    port = int(url.rsplit(":", 1)[1])
+    n_events = len(_get(url + "/panel/api/events")["events"])
+    assert _get(url + "/status")["mode"] == "idle"
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=CHROMIUM, headless=True,
+            args=ARGS + ["--host-resolver-rules=MAP evil.example 127.0.0.1"])
+        page = browser.new_context().new_page()
+        page.set_default_timeout(60_000)
+        try:
+            results = []
+            for target_host in ("127.0.0.1", "localhost"):
+                html = HOSTILE_PAGE % {"target": json.dumps(f"http://{target_host}:{port}"),
+                                       "token": json.dumps(TOKEN["token"]),
+                                       "commands": json.dumps(["arm", "start", "stop"])}
+                srv = _hostile_server(html)
+                hport = srv.server_address[1]
+                try:
+                    for origin in (f"http://127.0.0.1:{hport}/", f"http://evil.example:{hport}/"):
+                        results.append(_attack(page, origin))
+                        assert _get(url + "/status")["mode"] == "idle"
+                finally:
+                    srv.shutdown()
+            for r in results:
+                assert r["readable"] == [] and r["ws"] == [], r  # nothing read, no stream
+                assert r["errors"] + r["opaque"] > 0
+            # start and stop need an armed bench: arm it ourselves (with the secret), then
+            # the page tries start and stop; the bench stays armed
+            _get(url + "/panel/api/bench/reset_plant", method="POST")
+            armed = _get(url + "/command/arm", method="POST")["mode"]
+            if armed == "armed":
+                html = HOSTILE_PAGE % {"target": json.dumps(url),
+                                       "token": json.dumps(TOKEN["token"]),
+                                       "commands": json.dumps(["start", "stop"])}
+                srv = _hostile_server(html)
+                try:
+                    r = _attack(page, f"http://evil.example:{srv.server_address[1]}/")
+                finally:
+                    srv.shutdown()
+                assert r["readable"] == [] and r["ws"] == [], r
+                assert _get(url + "/status")["mode"] == "armed"  # neither started nor stopped
+                assert _get(url + "/command/stop", method="POST")["mode"] == "idle"
+            else:  # this loaded VM latched on arming (the stroke limit): say so, reset
+                reason = _get(url + "/status")["latch_reason"]
+                EARLIER_LATCHES.append(reason)
+                _get(url + "/command/reset", method="POST")
+                print(f"arming latched on its own ({reason}); start/stop attempts skipped")
+            # DNS rebinding: the attacker's name now points at the panel's port; the page
+            # is same-origin with the server under that name, and the server refuses it
+            resp = page.goto(f"http://evil.example:{port}/panel/api/state?token="
+                             f"{TOKEN['token']}")
+            assert resp.status == 403 and "not an address of this server" in resp.text()
+            resp = page.goto(f"http://evil.example:{port}/panel/")
+            assert resp.status == 403
+            st = page.evaluate("""async (tok) => {
+                const r = await fetch("/command/arm?token=" + tok, {method: "POST"});
+                return [r.status, await r.text()]; }""", TOKEN["token"])
+            assert st[0] == 403
+        finally:
+            browser.close()
+    assert _get(url + "/status")["mode"] == "idle"
+    events = _get(url + "/panel/api/events")["events"][n_events:]
+    # only our own arm / stop (or reset) with the secret; nothing from the page
+    assert all(e.get("name") in ("arm", "stop", "reset") for e in events
+               if e["kind"] == "command"), events
+    assert not [e for e in events if e["kind"] in ("trajectory", "lease_takeover")]
+    # the server's file with the address and the secret: this user's only
+    session = next((served["tmp"] / "rec").iterdir())
+    info = json.loads((session / "server.json").read_text())
+    assert info["token"] == TOKEN["token"] and (session / "server.json").stat().st_mode & 0o077 == 0
+
+
 def test_operator_path_in_the_browser(served, tmp_path):
     from nptdms import TdmsFile
 
@@ -218,7 +387,8 @@ def test_operator_path_in_the_browser(served, tmp_path):
         ctx.set_default_timeout(60_000)
         page = ctx.new_page()
         try:
-            page.goto(url + "/")  # redirects to /panel/
+            page.goto(served["panel_url"])  # the address printed, with the token
+            page.wait_for_function("!location.search.includes('token')")  # kept in the tab
             page.wait_for_function("document.getElementById('mode').textContent === 'idle'")
             page.wait_for_function("window.hftc.holder === true")
             page.wait_for_selector("#lease-text:has-text('you control')")
@@ -287,7 +457,8 @@ def test_operator_path_in_the_browser(served, tmp_path):
     summary = json.loads((session / "summary.json").read_text())
     assert summary["sequence_gaps"] == 0
     assert summary["samples_recorded"] == summary["samples_run"]
-    assert [x["reason"] for x in summary["latches"]] == interrupted + ["E-stop"]
+    assert [x["reason"] for x in summary["latches"]] == (EARLIER_LATCHES + interrupted
+                                                         + ["E-stop"])
     tf = TdmsFile.read(str(session / "recording.tdms"))
     ev_kinds = list(tf["events"]["kind"][:])
     assert "fault" in ev_kinds

@@ -73,7 +73,9 @@ def serve(
                        listen_port=listen_port, record_idle=record_idle,
                        max_record_mb=max_record_mb)
     try:
-        run_serve(opt, out=lambda s: con.print(s, markup=False, highlight=False))
+        # soft_wrap: the printed address (with its token) stays on one line, whole
+        run_serve(opt, out=lambda s: con.print(s, markup=False, highlight=False,
+                                               soft_wrap=True))
     except HftcError as e:
         from rich.markup import escape
 

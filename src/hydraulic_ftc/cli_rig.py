@@ -359,8 +359,8 @@ def serve(
             _wait_bench(st, proc)
             _scenario_playback(rt, st, scenario, None)
         srv.start()
-        con.print(f"command server on http://{host}:{port} (GET /status, POST /command/arm, "
-                  f"WS /monitor); Ctrl-C stops")
+        con.print(f"command server on {srv.url} (GET /status, POST /command/arm, "
+                  f"WS /monitor; every request needs the token); Ctrl-C stops", soft_wrap=True)
         rt.run()
         srv.stop()
         rt.close()

@@ -10,10 +10,18 @@ if (params.get("token")) {
   history.replaceState(null, "", location.pathname + (params.toString() ? "?" + params : ""));
 }
 const TOKEN = sessionStorage.getItem("hftc-token") || "";
+// the tab's client id (X-Hftc-Client) stays in this tab: other clients see only its label
 let CLIENT = sessionStorage.getItem("hftc-client");
 if (!CLIENT) {
-  CLIENT = "c" + Math.random().toString(36).slice(2, 10) + Date.now().toString(36);
+  const rnd = new Uint32Array(4);
+  crypto.getRandomValues(rnd);
+  CLIENT = "c" + Array.from(rnd, (v) => v.toString(36)).join("");
   sessionStorage.setItem("hftc-client", CLIENT);
+}
+let LABEL = sessionStorage.getItem("hftc-label");
+if (!LABEL) {
+  LABEL = "panel " + Math.random().toString(36).slice(2, 6);  // not derived from CLIENT
+  sessionStorage.setItem("hftc-label", LABEL);
 }
 
 const FAULTS = [
@@ -64,7 +72,8 @@ async function api(method, path, body, opts = {}) {
   try { data = text ? JSON.parse(text) : null; } catch (e) { data = {detail: text}; }
   if (!r.ok) {
     const d = data && data.detail;
-    const msg = Array.isArray(d) ? d.map((x) => (x.loc || []).slice(1).join(".") + ": " + x.msg).join("; ") : (d || r.statusText);
+    let msg = Array.isArray(d) ? d.map((x) => (x.loc || []).slice(1).join(".") + ": " + x.msg).join("; ") : (d || r.statusText);
+    if (r.status === 401) msg += " (open the address `hftc rig serve` printed: .../panel/?token=...)";
     const err = new Error(msg); err.status = r.status; throw err;
   }
   return data;
@@ -91,15 +100,25 @@ async function act(msgId, fn, okText) {
 }
 
 // ---------------------------------------------------------------- lease
-async function lease() {
+async function lease(force = false) {
   try {
-    const r = await api("POST", "/panel/api/lease", {label: "panel " + CLIENT.slice(1, 5)});
+    const r = await api("POST", "/panel/api/lease", force ? {label: LABEL, force: true} : {label: LABEL});
     S.holder = !!r.you;
+    S.leaseMsg = "";
   } catch (e) {
+    if (S.holder) S.leaseMsg = e.message;  // lost it: say to whom (the server's message)
     S.holder = false;
   }
   document.body.classList.toggle("watching", !S.holder);
   $("btn-lease").hidden = S.holder;
+}
+
+async function takeControl() {
+  const holder = S.state && S.state.lease && S.state.lease.holder;
+  // taking the lease from another panel is explicit, and that panel is told who took it
+  if (holder && !confirm(`${holder} controls the bench. Take control from it?`)) return;
+  await lease(!!holder);
+  refresh();
 }
 
 // ---------------------------------------------------------------- status
@@ -126,8 +145,10 @@ async function refresh() {
     const ch = st.choice || {};
     $("traj-current").textContent = (ch.trajectory || "scenario's") + (ch.duration_s ? ", " + ch.duration_s + " s" : "") + "; scenario " + ch.scenario;
     const holder = ps.lease && ps.lease.holder;
-    $("lease-text").textContent = S.holder ? "you control the bench" : (holder ? "watching: " + holder + " controls" : "watching (nobody controls)");
-    $("btn-lease").hidden = S.holder || !!holder;
+    $("lease-text").textContent = S.holder ? "you control the bench (" + LABEL + ")"
+      : (S.leaseMsg ? "watching: " + S.leaseMsg : (holder ? "watching: " + holder + " controls" : "watching (nobody controls)"));
+    $("btn-lease").hidden = S.holder;
+    $("btn-lease").textContent = holder && !S.holder ? "Take over\u2026" : "Take control";
     const idle = st.mode === "idle" || st.mode === "armed";
     $("idle-note").style.color = idle ? "" : "#b71c1c";
     for (const id of ["btn-presets", "btn-gains", "btn-traj-load", "traj-file"]) $(id).disabled = !idle;
@@ -532,7 +553,7 @@ function wire() {
     $("reset-dialog").close();
     await act("run-msg", () => api("POST", "/command/reset"), "latch reset: idle");
   };
-  $("btn-lease").onclick = lease;
+  $("btn-lease").onclick = takeControl;
   $("btn-traj-load").onclick = () => {
     const d = $("traj-duration").value.trim();
     return act("traj-msg", () => api("POST", "/trajectory", {trajectory: $("traj-select").value, duration_s: d === "" ? null : Number(d)}),
