@@ -55,14 +55,20 @@ def test_campaign_rerun_replaces_only_its_own_files(tmp_path):
     assert r.exit_code == 0, r.output
     man = json.loads((out / MANIFEST).read_text())
     assert man["command"] == "campaign"
-    assert set(man["files"]) == {"campaign.json", "report.md", "report.html", "figures"}
+    assert {n.split("/")[0] for n in man["files"]} == {
+        "campaign.json", "report.md", "report.html", "figures"}
+    assert "figures/nominal_sine_error.png" in man["files"]  # own files listed one by one
     (out / "my_notes.txt").write_text("mine")
+    # issue 20: the rerun swapped figures/ whole and deleted a user's file in it
+    (out / "figures" / "my_sketch.svg").write_text("mine too")
     first = (out / "campaign.json").stat().st_mtime_ns
     r = run(*args)
     assert r.exit_code == 0, r.output
     assert (out / "my_notes.txt").read_text() == "mine"
     assert (out / "campaign.json").stat().st_mtime_ns != first
     assert (out / "figures" / "nominal_sine_error.png").is_file()
+    assert (out / "figures" / "my_sketch.svg").read_text() == "mine too"
+    assert "figures/my_sketch.svg" not in json.loads((out / MANIFEST).read_text())["files"]
     assert _leftovers(tmp_path) == [] and _leftovers(out) == []
     # a result of another command is not a campaign result
     sim = tmp_path / "sim"

@@ -60,16 +60,23 @@ def register(app: typer.Typer) -> None:
         from hydraulic_ftc.config import load_bench
         from hydraulic_ftc.identify.recording import read_recording
         from hydraulic_ftc.identify.workflow import verify, write_verification
+        from hydraulic_ftc.outputs import OutputFolder
 
-        try:
+        folder = None
+        try:  # --out checked and locked before any work (never over one of the inputs)
+            folder = OutputFolder(out, "verify",
+                                  inputs=(recording, bench, channel_map)).acquire()
             b = load_bench(bench)
             rec = read_recording(recording, channel_map)
             with console.status("replaying (first run compiles the kernel) ..."):
                 v = verify(b, rec, window)
-                files = write_verification(v, out)
+                files = write_verification(v, out, folder=folder)
         except HftcError as e:
             _fail(e)
             return
+        finally:
+            if folder is not None:
+                folder.release()
         t = Table(title=f"verification: {escape(str(recording))}")
         t.add_column("signal")
         t.add_column("NRMSE model [%]", justify="right")
@@ -112,10 +119,13 @@ def register(app: typer.Typer) -> None:
         from hydraulic_ftc.identify.workflow import (
             DEFAULT_FIT,
             identify,
+            identify_output,
             write_identification,
         )
 
-        try:
+        folder = None
+        try:  # --out checked and locked before any work (never over one of the inputs)
+            folder = identify_output(out, inputs=(*recordings, bench, channel_map)).acquire()
             b = load_bench(bench)
             names = list(DEFAULT_FIT)
             if fit is not None:
@@ -131,10 +141,14 @@ def register(app: typer.Typer) -> None:
             with console.status("identifying (first run compiles the kernel) ..."):
                 idn = identify(recs, b, names, window_s=window, max_nfev=max_evaluations,
                                max_misfit=max_misfit)
-                files = write_identification(idn, out, [str(r) for r in recordings])
+                files = write_identification(idn, out, [str(r) for r in recordings],
+                                            folder=folder)
         except HftcError as e:
             _fail(e)
             return
+        finally:
+            if folder is not None:
+                folder.release()
         t = Table(title="identified parameters")
         for c in ("parameter", "estimate", "95 % CI", "determined"):
             t.add_column(c, justify="right" if c != "parameter" else "left")
@@ -176,32 +190,38 @@ def register(app: typer.Typer) -> None:
         from hydraulic_ftc.config import load_bench
         from hydraulic_ftc.errors import ConfigError
         from hydraulic_ftc.identify import experiment as ex
+        from hydraulic_ftc.outputs import OutputFile
 
+        folder = None
         try:
-            b = load_bench(bench)
             if kind not in ex.EXPERIMENTS:
                 raise ConfigError(f"unknown experiment {kind!r}; known: "
                                   f"{', '.join(ex.EXPERIMENTS)}")
-            if out.suffix.lower() != ".csv":
-                raise ConfigError(f"--out {out}: must end in .csv")
-            out.parent.mkdir(parents=True, exist_ok=True)
+            # a CSV of this command only, never over the bench file it reads
+            folder = OutputFile(out, "experiment", inputs=(bench,), suffix=".csv").acquire()
+            b = load_bench(bench)
+            csv_path = folder.staging / folder.real.name
             if kind == "friction":
                 traj = ex.friction_experiment(b, _floats(speeds, "--speeds"))
-                ex.write_reference_csv(traj, out)
+                ex.write_reference_csv(traj, csv_path)
                 how = f"hftc simulate --trajectory {out}"
                 dur = traj.duration
             elif kind == "leakage":
                 traj = ex.leakage_experiment(b, _floats(positions, "--positions"), hold)
-                ex.write_reference_csv(traj, out)
+                ex.write_reference_csv(traj, csv_path)
                 how = f"hftc simulate --trajectory {out}"
                 dur = traj.duration
             else:
                 tt, u = ex.step_experiment(b, _floats(amplitudes, "--amplitudes"))
-                ex.write_valve_csv(tt, u, out)
+                ex.write_valve_csv(tt, u, csv_path)
                 dur = float(tt[-1])
                 how = (f"hftc simulate --controller open_loop --valves {out} "
                        f"--trajectory constant --duration {dur:g}")
+            folder.commit()
         except HftcError as e:
             _fail(e)
             return
+        finally:
+            if folder is not None:
+                folder.release()
         console.print(f"wrote {escape(str(out))} ({dur:.1f} s); run it with:\n  {escape(how)}")

@@ -198,6 +198,7 @@ def run(
     proc = None
     st = None
     rt = None
+    folder = None
     try:
         if backend not in ("virtual", "udp"):
             raise ConfigError("backend: one of virtual, udp")
@@ -207,9 +208,14 @@ def run(
         check_port(bench_port, "--bench-port")
         check_port(listen_port, "--listen-port")
         check_number(max_record_mb, "--max-record-mb", strict=True)
+        folder = _record_folder(record, bench, plant_bench, settings, scenario, trajectory,
+                                gains, estimator, ranges)  # checked before any work
         st = _settings(settings, bench_port, listen_port, not noise, bench_host,
                        spawn=backend == "virtual", max_record_mb=max_record_mb)
         sc = load_scenario(scenario)
+        # the runtime writes its files as it runs: listed as own now, the previous run's
+        # removed (a killed run leaves its own recording marked incomplete, not a mix)
+        folder.register(list(RIG_RUN_FILES), fresh=True)
         if backend == "virtual":
             proc = _spawn_bench(plant_bench, bench, st, sc.seed if seed is None else seed,
                                 noise, record)
@@ -253,6 +259,7 @@ def run(
         rec = read_parquet(record / "recording.parquet")
         doc = summary(rec, rt, info)
         (record / "summary.json").write_text(json.dumps(doc, indent=2, default=str))
+        folder.finish()
     except HftcError as e:
         if rt is not None:
             rt.close()
@@ -263,6 +270,9 @@ def run(
     except BaseException:
         _stop_bench(proc, st)
         raise
+    finally:
+        if folder is not None:
+            folder.release()
     _stop_bench(proc, st)
     _print_summary(doc, record)
     sig = doc["run"].get("signal")
@@ -272,6 +282,19 @@ def run(
         raise typer.Exit(128 + int(getattr(_signal, sig)))
     if doc["latches"]:
         raise typer.Exit(1)
+
+
+#: what ``hftc rig run`` writes into its --record folder (listed in its manifest)
+RIG_RUN_FILES = ("recording.tdms", "recording.parquet", "summary.json", "virtual_bench.log")
+
+
+def _record_folder(record: Path, *inputs):
+    """The --record folder through :class:`hydraulic_ftc.outputs.OutputFolder`: new, empty
+    or a previous ``rig run`` result, locked, never over one of the run's input files."""
+    from hydraulic_ftc.outputs import OutputFolder
+
+    files = [Path(i) for i in inputs if i is not None and Path(i).is_file()]
+    return OutputFolder(record, "rig run", option="--record", inputs=files).acquire()
 
 
 def _clean_failed(record: Path) -> None:

@@ -33,6 +33,8 @@ COST = typer.Option(help="gain cost: acceleration (8.2) | velocity (D.2) | posit
 OUT_HELP = ("output folder: new, empty or a previous tune result (its checkpoint.pkl is "
             "updated every generation)")
 NOISE = typer.Option(help="sensor noise in the tuning runs (ch. 8 tunes without)")
+OVERWRITE = typer.Option(help="start afresh in an --out that holds the checkpoint of an "
+                              "earlier run (without --resume of it): it is replaced")
 
 
 def _fail(msg: str) -> None:
@@ -49,23 +51,53 @@ def _progress(console: Console, total: int):
     return cb
 
 
-def _run(problem, generations, population, seed, workers, scheduler, out, resume) -> None:
+def _run(problem, generations, population, seed, workers, scheduler, out, resume,
+         overwrite=False) -> None:
     from hydraulic_ftc.interrupts import handle_signals
 
     try:
         with handle_signals():
-            _run_tune(problem, generations, population, seed, workers, scheduler, out, resume)
+            _run_tune(problem, generations, population, seed, workers, scheduler, out, resume,
+                      overwrite)
     except KeyboardInterrupt as e:
         from hydraulic_ftc.interrupts import Interrupted
 
         ck = Path(out) / "checkpoint.pkl"
-        msg = (f"interrupted; the worker processes were stopped; continue with --resume {ck}"
+        msg = (f"interrupted; the worker processes were stopped; {out} holds an incomplete "
+               f"result (its checkpoint only); continue with --resume {ck}"
                if ck.exists() else "interrupted; the worker processes were stopped")
         Console(stderr=True).print(f"[bold red]error:[/] {escape(msg)}")
         raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
 
 
-def _run_tune(problem, generations, population, seed, workers, scheduler, out, resume) -> None:
+def _check_checkpoint(folder, resume, overwrite: bool) -> None:
+    """A new run never replaces the checkpoint of an earlier one without --resume of that
+    checkpoint or --overwrite (issue 20: a 20-generation checkpoint was silently replaced)."""
+    from hydraulic_ftc.errors import ConfigError
+    from hydraulic_ftc.tuning.report import CHECKPOINT_NAME
+
+    ck = folder.real / CHECKPOINT_NAME
+    if not ck.exists() or overwrite:
+        return
+    if resume is not None and ck.resolve() == Path(resume).resolve():
+        return
+    try:
+        import json
+
+        with ck.open("rb") as fh:  # the header line after the magic line
+            fh.readline()
+            done = json.loads(fh.readline(4096)).get("generations")
+    except (OSError, ValueError, IndexError, AttributeError):
+        done = None
+    what = f"the checkpoint of an earlier run ({done} generations)" if done is not None \
+        else "the checkpoint of an earlier run"
+    raise ConfigError(f"--out: {folder.path} holds {what}; continue it with --resume "
+                      f"{folder.path / CHECKPOINT_NAME}, or give --overwrite to start afresh "
+                      "(it is replaced); nothing was changed")
+
+
+def _run_tune(problem, generations, population, seed, workers, scheduler, out, resume,
+              overwrite=False) -> None:
     from hydraulic_ftc.errors import ConfigError
     from hydraulic_ftc.outputs import OutputFolder
     from hydraulic_ftc.tuning.ga import GaOptions, load_checkpoint, make_evaluator
@@ -94,6 +126,7 @@ def _run_tune(problem, generations, population, seed, workers, scheduler, out, r
                       "checkpoint's problem, population and seed are used")
         problem.validate()
         folder = OutputFolder(out, "tune").acquire()  # checked and locked before the GA
+        _check_checkpoint(folder, resume, overwrite)
         ev = make_evaluator(workers, scheduler)
     except HftcError as e:
         if folder is not None:
@@ -142,6 +175,7 @@ def register(app: typer.Typer) -> None:
         scheduler: Annotated[str | None, SCHEDULER] = None,
         out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_gains",
         resume: Annotated[Path | None, RESUME] = None,
+        overwrite: Annotated[bool, OVERWRITE] = False,
         duration: Annotated[float | None, DURATION] = None,
         ranges: Annotated[str, typer.Option(
             help="parameter ranges (table 8.1 row): table_8_1_range1 | table_8_1_range2 | "
@@ -165,7 +199,8 @@ def register(app: typer.Typer) -> None:
         problem = GainProblem(ranges=ranges, bounds=bounds, free_eps=not eps_fixed,
                               eps2=eps2, eps3=eps3, estimator=estimator, noise=noise,
                               duration=duration, cost=cost)
-        _run(problem, generations, population, seed, workers, scheduler, out, resume)
+        _run(problem, generations, population, seed, workers, scheduler, out, resume,
+             overwrite)
 
     @tune_app.command("robust")
     def robust(
@@ -176,6 +211,7 @@ def register(app: typer.Typer) -> None:
         scheduler: Annotated[str | None, SCHEDULER] = None,
         out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_robust",
         resume: Annotated[Path | None, RESUME] = None,
+        overwrite: Annotated[bool, OVERWRITE] = False,
         duration: Annotated[float | None, DURATION] = None,
         ranges: Annotated[str, typer.Option(
             help="parameter ranges (table 8.1 row) or TOML")] = "table_9_1",
@@ -209,7 +245,8 @@ def register(app: typer.Typer) -> None:
                                     duration=duration, quantile=quantile, initial=init,
                                     acceleration_estimate=acceleration_estimate,
                                     conditions=robust_conditions(light_loads))
-        _run(problem, generations, population, seed, workers, scheduler, out, resume)
+        _run(problem, generations, population, seed, workers, scheduler, out, resume,
+             overwrite)
 
     @tune_app.command("estimator")
     def estimator(
@@ -220,6 +257,7 @@ def register(app: typer.Typer) -> None:
         scheduler: Annotated[str | None, SCHEDULER] = None,
         out: Annotated[str, typer.Option(help=OUT_HELP)] = "results/tune_estimator",
         resume: Annotated[Path | None, RESUME] = None,
+        overwrite: Annotated[bool, OVERWRITE] = False,
         duration: Annotated[float | None, DURATION] = None,
         gains: Annotated[str, typer.Option(help="IARC gains preset or TOML")] = "tuned",
         ranges: Annotated[str, typer.Option(help="parameter ranges preset or TOML")] = (
@@ -234,7 +272,8 @@ def register(app: typer.Typer) -> None:
 
         problem = EstimatorProblem(gains=gains, ranges=ranges, base_estimator=base,
                                    noise=noise, duration=duration)
-        _run(problem, generations, population, seed, workers, scheduler, out, resume)
+        _run(problem, generations, population, seed, workers, scheduler, out, resume,
+             overwrite)
 
     @tune_app.command("sensitivity")
     def sensitivity(

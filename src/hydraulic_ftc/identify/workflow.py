@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,15 +62,27 @@ def verify(bench: Bench, rec: Recording, window_s: float | None = None) -> Verif
     return Verification(r, model, mech, m)
 
 
-def write_verification(v: Verification, outdir: str | Path) -> dict[str, Path]:
-    """verify.json, verify.md and the figures of thesis figs. 11.1-11.3 (reconstructed)."""
-    from hydraulic_ftc.identify import plots
+def write_verification(v: Verification, outdir: str | Path, folder=None) -> dict[str, Path]:
+    """verify.json, verify.md and the figures of thesis figs. 11.1-11.3 (reconstructed).
 
-    return _atomic_dir(outdir, lambda tmp: {
-        "verify.json": _write(tmp / "verify.json", json.dumps(v.metrics, indent=2)),
-        "verify.md": _write(tmp / "verify.md", _verify_md(v.metrics)),
-        **plots.verification_figures(v, tmp),
-    })
+    Through :class:`hydraulic_ftc.outputs.OutputFolder` (command ``verify``): ``outdir``
+    must be new, empty or a previous verification; only its own files are replaced.
+    ``folder``: one already acquired (the CLI checks and locks it before the replay).
+    """
+    from hydraulic_ftc.identify import plots
+    from hydraulic_ftc.outputs import OutputFolder
+
+    own = folder is None
+    fo = folder or OutputFolder(outdir, "verify", option="outdir").acquire()
+    try:
+        tmp = fo.staging
+        _write(tmp / "verify.json", json.dumps(v.metrics, indent=2))
+        _write(tmp / "verify.md", _verify_md(v.metrics))
+        plots.verification_figures(v, tmp)
+        return fo.commit()
+    finally:
+        if own:
+            fo.release()
 
 
 def _verify_md(m: dict) -> str:
@@ -174,35 +184,49 @@ def written_values(idn: Identification) -> dict:
     return out
 
 
-def write_identification(idn: Identification, out: str | Path, sources: list[str]) -> dict:
-    """Write the bench TOML (validated by loading it back) and its report next to it."""
+#: the reports written beside the identified bench file (suffixes of its stem)
+IDENTIFY_COMPANIONS = (".identification.json", ".identification.md")
+
+
+def identify_output(out: str | Path, inputs=()):
+    """The :class:`~hydraulic_ftc.outputs.OutputFile` of ``hftc identify --out``: a bench
+    TOML and its two reports; none of them may replace a file the command did not write
+    or one of ``inputs`` (the recordings, the base bench, the channel map)."""
+    from hydraulic_ftc.outputs import OutputFile
+
+    return OutputFile(out, "identify", companions=IDENTIFY_COMPANIONS, inputs=inputs,
+                      suffix=".toml")
+
+
+def write_identification(idn: Identification, out: str | Path, sources: list[str],
+                         folder=None) -> dict:
+    """Write the bench TOML (validated by loading it back) and its report next to it.
+
+    Through :func:`identify_output` (``folder``: one already acquired, as the CLI does
+    before the fit): written into a temporary folder beside the file, then moved in.
+    """
     import tomli_w
 
-    out = Path(out)
-    if out.suffix.lower() != ".toml":
-        raise ConfigError(f"--out {out}: the bench file must end in .toml")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    header = ("# Bench identified by `hftc identify` from:\n"
-              + "".join(f"#   {s}\n" for s in sources)
-              + f"# base bench: {idn.base.name}; report: {out.stem}.identification.md\n")
-    data = _drop_none(idn.bench.model_dump(mode="json"))  # TOML has no null
-    text = header + tomli_w.dumps(data)
-    tmpd = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
+    own = folder is None
+    fo = folder or identify_output(out).acquire()
     try:
-        tb = _write(tmpd / out.name, text)
+        stem = fo.real.stem
+        header = ("# Bench identified by `hftc identify` from:\n"
+                  + "".join(f"#   {s}\n" for s in sources)
+                  + f"# base bench: {idn.base.name}; report: {stem}.identification.md\n")
+        data = _drop_none(idn.bench.model_dump(mode="json"))  # TOML has no null
+        text = header + tomli_w.dumps(data)
+        tmpd = fo.staging
+        tb = _write(tmpd / fo.real.name, text)
         load_bench(tb)  # must load as any bench file
         doc = idn.as_dict()
         doc["sources"] = sources
-        tj = _write(tmpd / f"{out.stem}.identification.json", json.dumps(doc, indent=2))
-        tm = _write(tmpd / f"{out.stem}.identification.md", identification_md(idn, sources))
-        files = {}
-        for f in (tb, tj, tm):
-            dest = out.parent / f.name
-            f.replace(dest)
-            files[f.name] = dest
-        return files
+        _write(tmpd / f"{stem}.identification.json", json.dumps(doc, indent=2))
+        _write(tmpd / f"{stem}.identification.md", identification_md(idn, sources))
+        return fo.commit()
     finally:
-        shutil.rmtree(tmpd, ignore_errors=True)
+        if own:
+            fo.release()
 
 
 def identification_md(idn: Identification, sources: list[str]) -> str:
@@ -280,19 +304,3 @@ def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
 
-
-def _atomic_dir(outdir, make) -> dict[str, Path]:
-    outdir = Path(outdir)
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=outdir.parent))
-    try:
-        made = make(tmp)
-        outdir.mkdir(exist_ok=True)
-        files = {}
-        for name, f in made.items():
-            dest = outdir / Path(f).name
-            Path(f).replace(dest)
-            files[name] = dest
-        return files
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)

@@ -296,7 +296,9 @@ def _tune(problem, options, evaluator, folder, resume, progress, compare):
     from hydraulic_ftc.tuning.ga import run_ga
 
     out = folder.path
-    folder.register([CHECKPOINT_NAME])
+    # a new run starts: the previous result's files go now (they would not match the new
+    # checkpoint), the manifest says "incomplete" until the results are committed
+    folder.register([CHECKPOINT_NAME], fresh=True)
     result = run_ga(problem, options, evaluator, checkpoint=out / CHECKPOINT_NAME,
                     resume=resume, progress=progress)
     problem = result.problem
