@@ -59,40 +59,42 @@ def _start_run(tmp_path, *args) -> tuple[subprocess.Popen, Path]:
         [sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig", "run",
          "--duration", "20", "--record", str(rec), *args],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc.record = rec
     return proc, tmp_path / "xdg" / "hftc"
 
 
-def _wait_published(proc, state: Path, timeout_s=240.0) -> dict:
+def _bench_child(proc, timeout_s=240.0) -> int:
+    """The pid of the run's virtual bench (its child running `rig virtual-bench`), once the
+    loop runs (the recording has its first block)."""
     end = time.monotonic() + timeout_s
+    pid = None
     while time.monotonic() < end:
         assert proc.poll() is None, proc.stdout.read()
-        for f in state.glob("bench-*.json") if state.is_dir() else ():
+        if pid is None:
             try:
-                doc = json.loads(f.read_text())
-            except (OSError, ValueError):
-                continue
-            if doc.get("runtime_pid") == proc.pid:
-                return doc
+                kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+            except OSError:
+                kids = []
+            for k in kids:
+                try:
+                    if b"virtual-bench" in Path(f"/proc/{k}/cmdline").read_bytes():
+                        pid = int(k)
+                except OSError:
+                    pass
+        tdms = proc.record / "recording.tdms"
+        if pid is not None and tdms.is_file() and tdms.stat().st_size > 0:
+            return pid
         time.sleep(0.2)
-    raise AssertionError("the run never published its bench")
+    raise AssertionError("the run's bench and loop did not start")
 
 
 def test_kill9_of_rig_run_leaves_no_bench_and_no_ring(tmp_path):
     """Issue 20 "nothing orphaned": SIGKILL of `hftc rig run` left its virtual bench running
-    (SCHED_FIFO, parent 1) and rings in /dev/shm. Also "the rig commands find the bench they
-    started": `bench-control status` without --address reaches this run's bench."""
+    (SCHED_FIFO, parent 1), and a killed run its ring in /dev/shm."""
     before = _rings()
-    proc, state = _start_run(tmp_path)
+    proc, _ = _start_run(tmp_path)
     try:
-        doc = _wait_published(proc, state)
-        bench_pid = int(doc["pid"])
-        env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path / "xdg"))
-        st = subprocess.run([sys.executable, "-c", "from hydraulic_ftc.cli import app; app()",
-                             "rig", "bench-control", "status"], env=env, capture_output=True,
-                            text=True, timeout=60)
-        assert st.returncode == 0, st.stdout + st.stderr
-        assert json.loads(st.stdout)["pid"] == bench_pid
-        time.sleep(1.0)  # the loop and its writer are running now
+        bench_pid = _bench_child(proc)
         assert _alive(bench_pid)
         proc.kill()
         proc.wait(10)
@@ -106,17 +108,23 @@ def test_kill9_of_rig_run_leaves_no_bench_and_no_ring(tmp_path):
             proc.kill()
 
 
-def test_sigterm_summary_tells_the_truth(tmp_path):
-    """Issue 20: the summary of a SIGTERM'd `rig run` said final_mode "running"."""
-    proc, state = _start_run(tmp_path)
+def test_sigterm_summary_tells_the_truth_and_bench_control_finds_the_bench(tmp_path):
+    """Issue 20: the summary of a SIGTERM'd `rig run` said final_mode "running"; and
+    `hftc rig bench-control` could not find the bench `rig run` started on private ports
+    (now it reads the address the run published, without --address)."""
+    proc, _ = _start_run(tmp_path)
     try:
-        _wait_published(proc, state)
+        bench_pid = _bench_child(proc)
+        env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path / "xdg"))
+        st = subprocess.run([sys.executable, "-c", "from hydraulic_ftc.cli import app; app()",
+                             "rig", "bench-control", "status"], env=env, capture_output=True,
+                            text=True, timeout=60)
+        assert st.returncode == 0, st.stdout + st.stderr
+        assert json.loads(st.stdout)["pid"] == bench_pid
         end = time.monotonic() + 120
-        while time.monotonic() < end:  # until the trajectory is under way
-            time.sleep(0.5)
-            if (tmp_path / "rec" / "recording.tdms").is_file() and \
-                    (tmp_path / "rec" / "recording.tdms").stat().st_size > 3_000_000:
-                break
+        tdms = tmp_path / "rec" / "recording.tdms"
+        while time.monotonic() < end and tdms.stat().st_size < 3_000_000:
+            time.sleep(0.5)  # until the trajectory is under way
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=120)
     finally:
