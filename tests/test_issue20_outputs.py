@@ -371,3 +371,25 @@ def test_output_file_ownership_is_by_manifest_and_content(tmp_path):
     with pytest.raises(ConfigError, match="must end in .csv"):
         OutputFile(tmp_path / "x.txt", "demo", suffix=".csv").acquire()
     assert out.read_text() == "3\n" and _leftovers(tmp_path) == []
+
+
+def test_simulate_and_tune_never_replace_their_own_input(tmp_path, monkeypatch):
+    """Issue 20, "never over one of its own inputs": a rerun removes the previous result's
+    files, so an input that is one of them (a preset the previous `tune` wrote, read by
+    `tune estimator --gains out/gains.toml --out out`) would vanish; refused before the
+    work (same device and inode, whatever the path spelling)."""
+    import hydraulic_ftc.sim.simulate as sim
+
+    monkeypatch.setattr(sim, "run_prepared", _boom)
+    shipped = Path(__file__).parents[1] / "src/hydraulic_ftc/data/presets/gains_tuned.toml"
+    out = tmp_path / "t"
+    write_files(out, "tune", {"gains.toml": shipped.read_text(), "summary.md": "old"})
+    refused(run("tune", "estimator", "--gains", out / "gains.toml", "--generations", 1,
+                "--population", 2, "--duration", 1, "--workers", 1, "--out", out),
+            "--out", "inputs")
+    assert (out / "gains.toml").read_text() == shipped.read_text()
+    s = tmp_path / "s"
+    write_files(s, "simulate", {"ref.csv": "t,x\n0,0\n1,0.01\n"})
+    refused(run("simulate", "--trajectory", tmp_path / "s" / ".." / "s" / "ref.csv",
+                "--duration", 1, "--out", s), "--out", "inputs")
+    assert (s / "ref.csv").is_file()

@@ -148,7 +148,7 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
     from hydraulic_ftc import trajectories as tr
     from hydraulic_ftc.config import load_bench
     from hydraulic_ftc.errors import ConfigError
-    from hydraulic_ftc.outputs import OutputFolder
+    from hydraulic_ftc.outputs import OutputFolder, input_files
     from hydraulic_ftc.sim.simulate import prepare, run_prepared
 
     try:
@@ -172,7 +172,9 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
         if plant_bench is not None and controller == "open_loop" and not iarc_run:
             raise ConfigError("--plant-bench: the open-loop run has no controller model; give "
                               "the plant as --bench")
-        folder = OutputFolder(out, "simulate").acquire()  # checked before the run
+        folder = OutputFolder(out, "simulate", inputs=input_files(  # checked before the run
+            trajectory, scenario, gains, estimator, ranges, bench, plant_bench, valves, supply,
+        )).acquire()
     except HftcError as e:
         _fail(str(e))
         return
@@ -364,7 +366,7 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
     )
     from hydraulic_ftc.config.scenario import list_scenarios
     from hydraulic_ftc.errors import ConfigError
-    from hydraulic_ftc.outputs import OutputFolder
+    from hydraulic_ftc.outputs import OutputFolder, input_files
 
     try:
         if workers is not None and workers < 1:
@@ -440,7 +442,8 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
                             "--trajectories chooses exactly the trajectories)"
                             if t == "optimisation" and opt_nominal else "")
                     raise ConfigError(f"--duration {duration:g}: {e}{hint}") from None
-        folder = OutputFolder(out, "campaign").acquire()  # checked before the runs
+        folder = OutputFolder(out, "campaign", inputs=input_files(  # checked before the runs
+            gains, estimator, ranges, plant_bench)).acquire()
     except HftcError as e:
         _fail(str(e))
         return

@@ -99,7 +99,7 @@ def _check_checkpoint(folder, resume, overwrite: bool) -> None:
 def _run_tune(problem, generations, population, seed, workers, scheduler, out, resume,
               overwrite=False) -> None:
     from hydraulic_ftc.errors import ConfigError
-    from hydraulic_ftc.outputs import OutputFolder
+    from hydraulic_ftc.outputs import OutputFolder, input_files
     from hydraulic_ftc.tuning.ga import GaOptions, load_checkpoint, make_evaluator
     from hydraulic_ftc.tuning.report import tune
 
@@ -125,7 +125,10 @@ def _run_tune(problem, generations, population, seed, workers, scheduler, out, r
             err.print(f"resuming {escape(str(resume))}: {done} generations done; the "
                       "checkpoint's problem, population and seed are used")
         problem.validate()
-        folder = OutputFolder(out, "tune").acquire()  # checked and locked before the GA
+        # checked and locked before the GA; never over a preset file the problem reads
+        folder = OutputFolder(out, "tune", inputs=input_files(*(
+            getattr(problem, a, None) for a in ("gains", "base_gains", "ranges", "estimator",
+                                                "base_estimator")))).acquire()
         _check_checkpoint(folder, resume, overwrite)
         ev = make_evaluator(workers, scheduler)
     except HftcError as e:

@@ -140,6 +140,22 @@ def resolve_output(path: str | Path, option: str = "--out") -> Path:
     return Path(os.path.realpath(a))
 
 
+def input_files(*candidates) -> list[Path]:
+    """The existing files among a command's path-or-name options (``--bench``, ``--gains``
+    ``mine.toml``, ``--trajectory x.csv``; preset names that are no file drop out): the
+    ``inputs`` an output may not replace."""
+    out = []
+    for c in candidates:
+        if c is None or (isinstance(c, str) and not c.strip()):
+            continue
+        try:
+            if Path(c).is_file():
+                out.append(Path(c))
+        except (OSError, ValueError, TypeError):
+            pass
+    return out
+
+
 def _nearest_existing(p: Path) -> Path:
     while not p.exists() and p != p.parent:
         p = p.parent
