@@ -18,6 +18,7 @@ from hydraulic_ftc.sim import record as rc
 # Reports come from the layer above (analysis): the package's __init__ registers them with
 # use_reports(); sim never imports analysis. Either can be passed per call instead.
 _REPORTS: dict[str, Callable | None] = {"summary": None, "plot": None}
+PARQUET_ROWS = 1 << 16  # rows per Parquet row group of timeseries.parquet
 
 
 def use_reports(summary: Callable | None = None, plot: Callable | None = None) -> None:
@@ -91,17 +92,23 @@ class Result:
             pa.field(name, pa.float64(), metadata={"unit": unit, "description": desc})
             for name, unit, _, desc in rc.COLUMN_SPEC
         ]
-        arrays = [pa.array(self.data[:, i]) for i in range(rc.N_COLS)]
+        blocks = [self.data]
         if self.diag is not None:
             from hydraulic_ftc.control.iarc_controller import DIAG_NAMES
 
-            for i, (name, unit) in enumerate(DIAG_NAMES):
+            for name, unit in DIAG_NAMES:
                 fields.append(pa.field(name, pa.float64(),
                                        metadata={"unit": unit, "description": "IARC"}))
-                arrays.append(pa.array(self.diag[:, i]))
+            blocks.append(self.diag)
         schema = pa.schema(fields, metadata={"hydraulic_ftc": json.dumps(self.meta)})
-        table = pa.Table.from_arrays(arrays, schema=schema)
-        pq.write_table(table, path)
+        # in row groups of PARQUET_ROWS: the Arrow copy of the record is one group at a time
+        # (a 600 s run held a second copy of its whole record here; limits.run_bytes)
+        n = self.data.shape[0]
+        with pq.ParquetWriter(path, schema) as w:
+            for a in range(0, max(n, 1), PARQUET_ROWS):
+                b = min(a + PARQUET_ROWS, n)
+                arrays = [pa.array(blk[a:b, i]) for blk in blocks for i in range(blk.shape[1])]
+                w.write_table(pa.Table.from_arrays(arrays, schema=schema))
         return Path(path)
 
     def save(self, outdir: str | Path, plot: bool = True, folder=None,
