@@ -207,6 +207,7 @@ def test_dangling_link_unwritable_folder_or_file_as_out_is_refused_before_the_wo
     refused(run("identify", rec, "--out", tmp_path / "dang.toml"), "--out", "does not exist")
     refused(run("experiment", "step", "--out", tmp_path / "dang.csv"), "does not exist")
     refused(run("identify", rec, "--out", ro / "b.toml"), "--out", "cannot write")
+    refused(run("identify", rec, "--out", tmp_path), "--out", "is a folder")
     refused(run("experiment", "step", "--out", ro / "e.csv"), "--out", "cannot write")
     assert f.read_text() == "x" and not (tmp_path / "nowhere").exists()
 
