@@ -256,6 +256,20 @@ def test_idle_serve_records_almost_nothing(tmp_path):
     assert _files_bytes(tmp_path / "all") > 50 * max(idle_bytes, 1)
 
 
+def test_summary_of_a_session_that_stayed_idle(tmp_path):
+    """An idle-only `rig serve` session records no rows; its summary must still be written
+    (timing of nothing, no tracking), not fail on empty arrays."""
+    from hydraulic_ftc.rig.commands import summary
+    from hydraulic_ftc.rig.recorder import read_parquet
+
+    rt = _runtime(tmp_path, record_idle=False)
+    info = rt.run(max_samples=3000, handle_signals=False)
+    doc = summary(read_parquet(tmp_path / "recording.parquet"), rt, info)
+    assert doc["samples_recorded"] == 0 and doc["samples_run"] == 3000
+    assert doc["recording"]["rows_not_recorded"] == 3000 and "tracking" not in doc
+    assert doc["final_mode"] == "idle" and doc["sequence_gaps"] == 0
+
+
 def _until_fault(lp) -> bool:
     """Stop at the latch; give the writer (waking every 0.25 s) wall time meanwhile."""
     if lp.k % 500 == 0:
