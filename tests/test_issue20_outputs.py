@@ -394,3 +394,34 @@ def test_simulate_and_tune_never_replace_their_own_input(tmp_path, monkeypatch):
     refused(run("simulate", "--trajectory", tmp_path / "s" / ".." / "s" / "ref.csv",
                 "--duration", 1, "--out", s), "--out", "inputs")
     assert (s / "ref.csv").is_file()
+
+
+def test_subfolders_are_merged_and_a_rerun_removes_only_its_own_files_in_them(tmp_path):
+    """Issue 20: a rerun swapped a subfolder (campaign's figures/) whole, deleting a user's
+    file in it; now own files are listed one by one (`figs/a.png`) and only they go."""
+    out = tmp_path / "o"
+
+    def figs(*names):
+        def make(p):
+            p.mkdir()
+            for n in names:
+                (p / n).write_text(n)
+        return make
+
+    write_files(out, "demo", {"figs": figs("a.png", "b.png"), "r.md": "1"})
+    assert {"figs", "figs/a.png", "figs/b.png"} <= set(
+        json.loads((out / MANIFEST).read_text())["files"])
+    (out / "figs" / "mine.txt").write_text("mine")
+    write_files(out, "demo", {"figs": figs("a.png"), "r.md": "2"})
+    assert sorted(p.name for p in (out / "figs").iterdir()) == ["a.png", "mine.txt"]
+    write_files(out, "demo", {"r.md": "3"})  # no figures now: own ones go, the folder stays
+    assert sorted(p.name for p in (out / "figs").iterdir()) == ["mine.txt"]
+    assert json.loads((out / MANIFEST).read_text())["files"] == ["r.md"]
+    write_files(out, "demo", {"figs": figs("a.png"), "r.md": "4"})  # merged, not claimed
+    files = json.loads((out / MANIFEST).read_text())["files"]
+    assert "figs/a.png" in files and "figs" not in files
+    write_files(out, "demo", {"r.md": "5"})
+    assert sorted(p.name for p in (out / "figs").iterdir()) == ["mine.txt"]
+    (out / "figs" / "mine.txt").unlink()
+    write_files(out, "demo", {"r.md": "6"})
+    assert (out / "figs").is_dir()  # a folder we did not make is never removed

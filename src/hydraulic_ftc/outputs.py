@@ -548,7 +548,9 @@ class OutputFolder:
                 raise ConfigError(f"{self.option}: {self.path / rel} exists but was not "
                                   f"written by `hftc {self.command}`; refusing to replace it")
         self._ensure_dir()
-        newset = set(new_dirs) | set(new_files)
+        # a folder someone else made is merged into but not listed: never removed by us
+        foreign = {rel for rel in new_dirs if (self.real / rel).is_dir() and not own(rel)}
+        newset = (set(new_dirs) - foreign) | set(new_files)
         kept = [k for k in keep if (self.real / k).exists()]
         # a kill from here on leaves every entry listed (the next run may replace them)
         self._write_manifest(sorted(olds | newset | set(kept)), incomplete=True)
