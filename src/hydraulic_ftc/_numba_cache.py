@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 
@@ -31,10 +32,11 @@ def configure() -> Path:
         path.mkdir(parents=True, exist_ok=True)
     except OSError:  # read-only home: fall back to numba's default (__pycache__)
         return Path()
-    os.environ["NUMBA_CACHE_DIR"] = str(path)
-    import numba.core.config as nconf
+    os.environ["NUMBA_CACHE_DIR"] = str(path)  # read by numba when it is first imported
+    if "numba" in sys.modules:  # imported before this package: tell it directly
+        import numba.core.config as nconf
 
-    nconf.CACHE_DIR = str(path)
+        nconf.CACHE_DIR = str(path)
     return path
 
 

@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
+from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
 from hydraulic_ftc.errors import HftcError, HftcWarning
 
 # help texts are plain text: units in brackets ("[s]", "[mm]") are not Rich markup

@@ -38,6 +38,9 @@ BenchOpt = Annotated[Path | None, typer.Option(help="bench TOML (default: AAU be
 MapOpt = Annotated[
     Path | None, typer.Option(help="channel map TOML for a foreign TDMS / CSV recording")
 ]
+TruncOpt = Annotated[bool, typer.Option(
+    "--allow-truncated", help="read a TDMS recording cut mid-write up to its last complete "
+                              "segment (default: refused)")]
 
 
 def register(app: typer.Typer) -> None:
@@ -54,6 +57,7 @@ def register(app: typer.Typer) -> None:
                               "(default: one replay of the whole recording)"),
         ] = None,
         out: Annotated[Path, typer.Option(help="output folder")] = Path("results/verify"),
+        allow_truncated: TruncOpt = False,
     ) -> None:
         """Replay the recorded valve commands and supply/tank pressures through the model
         (thesis 11.1); NRMSE per signal, figures 11.1-11.3, the mechanical-equation mode."""
@@ -67,7 +71,7 @@ def register(app: typer.Typer) -> None:
             folder = OutputFolder(out, "verify",
                                   inputs=(recording, bench, channel_map)).acquire()
             b = load_bench(bench)
-            rec = read_recording(recording, channel_map)
+            rec = read_recording(recording, channel_map, allow_truncated)
             with console.status("replaying (first run compiles the kernel) ..."):
                 v = verify(b, rec, window)
                 files = write_verification(v, out, folder=folder)
@@ -110,6 +114,7 @@ def register(app: typer.Typer) -> None:
             float, typer.Option(help="largest RMS of the noise-scaled residuals at which "
                                      "estimates are taken (1 = sensor noise only)")
         ] = 1.5,
+        allow_truncated: TruncOpt = False,
     ) -> None:
         """Estimate bench parameters from recordings (app. C friction regression + a
         simulation-error least-squares fit); write a bench file and its report."""
@@ -137,7 +142,7 @@ def register(app: typer.Typer) -> None:
 
                     raise ConfigError(f"--fit: unknown parameter(s) {', '.join(bad)}; "
                                       f"known: {', '.join(PARAMETERS)}")
-            recs = [read_recording(r, channel_map) for r in recordings]
+            recs = [read_recording(r, channel_map, allow_truncated) for r in recordings]
             with console.status("identifying (first run compiles the kernel) ..."):
                 idn = identify(recs, b, names, window_s=window, max_nfev=max_evaluations,
                                max_misfit=max_misfit)

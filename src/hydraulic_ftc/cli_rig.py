@@ -14,7 +14,7 @@ from typing import Annotated
 
 import typer
 
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
+from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import ConfigError, HftcError
 from hydraulic_ftc.rig.settings import check_number, check_port, check_seed
 

@@ -13,7 +13,7 @@ from hydraulic_ftc.errors import ConfigError
 from hydraulic_ftc.identify import fit as ft
 from hydraulic_ftc.identify.friction import FrictionResult, identify_friction
 from hydraulic_ftc.identify.recording import REPLAY_SIGNALS, Recording
-from hydraulic_ftc.identify.replay import COMPARED, mechanical_replay, replay
+from hydraulic_ftc.identify.replay import COMPARED, check_window, mechanical_replay, replay
 
 #: the default simulation-error fit: what valve steps and holds excite on this bench
 DEFAULT_FIT = ("flow_gain_test", "flow_gain_test_neg", "flow_gain_load", "dead_volume_test",
@@ -39,6 +39,7 @@ class Verification:
 def verify(bench: Bench, rec: Recording, window_s: float | None = None) -> Verification:
     """Replay the recording through the model and the mechanical equation; NRMSE per signal."""
     rec.require(REPLAY_SIGNALS, "hftc verify")
+    check_window(window_s)
     model = replay(bench, rec, window_s)
     mech = mechanical_replay(bench, rec, window_s)
     from hydraulic_ftc.identify.replay import resample
@@ -130,6 +131,7 @@ def identify(recs: list[Recording], base: Bench | None = None,
     base = base or load_bench()
     if not recs:
         raise ConfigError("identify: give at least one recording")
+    ft.check_options(window_s, max_nfev, max_misfit, decimate)
     notes = []
     fr = identify_friction([r for r in recs if r.has("x", "p1", "p2", "p3", "p4")], base)
     work = base

@@ -11,13 +11,14 @@ from typing import Any
 
 import numpy as np
 
+# Reports come from the layer above (analysis): the package's __init__ registers them in
+# hydraulic_ftc._reports (or use_reports()); sim never imports analysis. Either can be
+# passed per call instead.
+from hydraulic_ftc._reports import REPORTS as _REPORTS
 from hydraulic_ftc.config import Bench
 from hydraulic_ftc.errors import HftcError
 from hydraulic_ftc.sim import record as rc
 
-# Reports come from the layer above (analysis): the package's __init__ registers them with
-# use_reports(); sim never imports analysis. Either can be passed per call instead.
-_REPORTS: dict[str, Callable | None] = {"summary": None, "plot": None}
 PARQUET_ROWS = 1 << 16  # rows per Parquet row group of timeseries.parquet
 
 
