@@ -83,7 +83,8 @@ def served(tmp_path_factory):
     proc = subprocess.Popen(
         [sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig", "serve",
          "--port", str(port), "--record-root", str(tmp / "rec"), "--settings",
-         str(tmp / "settings.toml"), "--trajectory", "sine", "--duration", "40"],
+         str(tmp / "settings.toml"), "--trajectory", "sine", "--duration", "40",
+         "--record-idle"],  # every sample recorded: the summary's checks below
         stdout=log, stderr=subprocess.STDOUT, cwd=tmp,
         env={k: v for k, v in os.environ.items() if k != "HFTC_RIG_TOKEN"})  # its own secret
     url = f"http://127.0.0.1:{port}"
@@ -390,6 +391,23 @@ def test_operator_path_in_the_browser(served, tmp_path):
             page.goto(served["panel_url"])  # the address printed, with the token
             page.wait_for_function("!location.search.includes('token')")  # kept in the tab
             page.wait_for_function("document.getElementById('mode').textContent === 'idle'")
+            page.wait_for_function("window.hftc.holder === true")
+            page.wait_for_selector("#lease-text:has-text('you control')")
+
+            # a second panel (another tab: its own client id) watches; taking control from
+            # the first is explicit (a confirmation) and the first is told who took it
+            page2 = ctx.new_page()
+            page2.goto(served["panel_url"])
+            page2.wait_for_selector("#lease-text:has-text('controls')")
+            assert page2.evaluate("window.hftc.holder") is False
+            page2.once("dialog", lambda d: d.accept())
+            page2.click("#btn-lease")
+            page2.wait_for_function("window.hftc.holder === true")
+            page.wait_for_selector("#lease-text:has-text('taken over by panel')")
+            _shot(page, "taken_over")
+            page2.close()
+            page.once("dialog", lambda d: d.accept())
+            page.click("#btn-lease")  # and back (the closed tab's lease has not lapsed yet)
             page.wait_for_function("window.hftc.holder === true")
             page.wait_for_selector("#lease-text:has-text('you control')")
 

@@ -21,8 +21,9 @@ def serve(
                                            "localhost: needs --token)")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="web server port (0: a free one)")] = 8765,
     token: Annotated[str | None, typer.Option(
-        help="token every client must present (default: $HFTC_RIG_TOKEN; required off "
-             "localhost)")] = None,
+        help="the secret every client must present (default: $HFTC_RIG_TOKEN, else a new "
+             "one for each session, printed in the panel's address; off localhost one "
+             "must be given)")] = None,
     backend: Annotated[str, typer.Option(help="virtual (starts the virtual bench) | udp "
                                               "(a bench already listening)")] = "virtual",
     bench: Annotated[Path | None, typer.Option(help="the controller's bench TOML "

@@ -8,6 +8,11 @@
   (``POST /command/*``, ``/presets``, ``/trajectory``, the panel's own POSTs) from anyone
   else is refused with 423. ``POST /command/estop`` is always accepted, from every client:
   a watcher must be able to stop the bench. A lease not renewed for ``lease_s`` lapses.
+  ``{"force": true}`` takes it from its holder (only with the session's token): an event
+  ``lease_takeover``, and the old holder's renewal / ``GET`` say who took it (``lost_to``).
+  Client ids are never shown to other clients (events name the holder's label).
+* Origin / Host checks and the token: :class:`hydraulic_ftc.rig.server.SiteGuard` and
+  :func:`hydraulic_ftc.rig.server.token_ok` (docs/panel.md, "Access and security").
 * a sub-application under ``/panel`` (its own token check, header or ``?token=``, so that
   the browser's WebSocket and downloads can carry it):
 

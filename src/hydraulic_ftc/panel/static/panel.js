@@ -106,7 +106,10 @@ async function lease(force = false) {
     S.holder = !!r.you;
     S.leaseMsg = "";
   } catch (e) {
-    if (S.holder) S.leaseMsg = e.message;  // lost it: say to whom (the server's message)
+    if (S.holder) {  // lost it: say to whom (from the server's message)
+      const m = /taken over by (.*?) at \S*T(\d\d:\d\d:\d\d)/.exec(e.message);
+      S.leaseMsg = m ? `control taken over by ${m[1]} (${m[2]} UTC)` : e.message;
+    }
     S.holder = false;
   }
   document.body.classList.toggle("watching", !S.holder);
