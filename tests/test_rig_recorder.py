@@ -50,6 +50,7 @@ def test_writer_process_writes_every_row_in_order(tmp_path):
         n += 300
     res = rec.close()
     assert res == {"rows_written": n, "first_seq": 0, "last_seq": n - 1, "seq_gaps": 0,
+                   "rows_not_recorded": 0, "rows_dropped": 0, "stopped": None,
                    "error": None}
     d = read_parquet(tmp_path / "recording.parquet")
     np.testing.assert_array_equal(d["seq"], np.arange(n))
