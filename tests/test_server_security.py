@@ -410,3 +410,39 @@ def test_rig_serve_defaults_to_the_robust_gains(monkeypatch):
     monkeypatch.setattr(serve_mod, "serve", lambda opt, out=print: seen.setdefault("o", opt))
     assert CliRunner().invoke(app, ["rig", "serve"]).exit_code == 0
     assert seen["o"].gains == "robust" == ControllerChoice().gains
+
+
+def _scope(host: str, origin: str | None = None, server=("127.0.0.1", 8765)) -> dict:
+    headers = [(b"host", host.encode())] + ([(b"origin", origin.encode())] if origin else [])
+    return {"type": "http", "scheme": "http", "headers": headers, "server": server}
+
+
+def test_guard_names_and_ports():
+    """Issue 20: which Host / Origin the guard takes (the names this server answers as,
+    with its port) and the printed address (token in the query, IPv6 in brackets)."""
+    import socket
+
+    from hydraulic_ftc.rig.server import SiteGuard, panel_url
+
+    g = SiteGuard(None, "127.0.0.1")
+    ok = [("127.0.0.1:8765", None), ("localhost:8765", "http://localhost:8765"),
+          ("[::1]:8765", "http://127.0.0.1:8765"), ("LOCALHOST:8765", None)]
+    bad = [("127.0.0.1:8766", None), ("127.0.0.1", None), ("evil.example:8765", None),
+           ("127.0.0.1:8765", "http://127.0.0.1:8766"), ("127.0.0.1:8765", "null"),
+           ("127.0.0.1:8765", "file://"), ("127.0.0.1:8765", "http://evil.example:8765"),
+           ("127.0.0.1:notaport", None), ("", None)]
+    for host, origin in ok:
+        assert g.check(_scope(host, origin)) is None, (host, origin)
+    for host, origin in bad:
+        assert g.check(_scope(host, origin)) is not None, (host, origin)
+    # bound to every interface: the address the connection came in on, and this machine's
+    # name; still not another name
+    g = SiteGuard(None, "0.0.0.0")
+    lan = ("192.168.1.20", 8765)
+    assert g.check(_scope("192.168.1.20:8765", "http://192.168.1.20:8765", lan)) is None
+    assert g.check(_scope(f"{socket.gethostname()}:8765", None, lan)) is None
+    assert g.check(_scope("evil.example:8765", None, lan)) is not None
+    assert g.check(_scope("192.168.1.21:8765", None, lan)) is not None
+    assert SiteGuard(None, "bench.lab").check(_scope("bench.lab:8765")) is None
+    assert panel_url("0.0.0.0", 8765, "a b/c") == "http://127.0.0.1:8765/panel/?token=a%20b%2Fc"
+    assert panel_url("::1", 1, "t") == "http://[::1]:1/panel/?token=t"
