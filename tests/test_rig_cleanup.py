@@ -154,6 +154,29 @@ def test_ring_has_no_name_in_dev_shm(tmp_path):
     assert _rings() - before == set()
 
 
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="needs /dev/shm")
+def test_stale_rings_of_dead_runs_are_swept():
+    """Issue 20: rings left in /dev/shm by killed or failed runs (of versions that named
+    them until the writer started) are removed by the next recorder; one in use stays."""
+    import tempfile
+
+    stale = tempfile.mkstemp(prefix="hftc-ring-", suffix=".f64", dir="/dev/shm")
+    held = tempfile.mkstemp(prefix="hftc-ring-", suffix=".f64", dir="/dev/shm")
+    os.close(stale[0])
+    old = time.time() - 3600
+    try:
+        for p in (stale[1], held[1]):
+            os.utime(p, (old, old))
+        gone = rc.sweep_stale_rings()
+        assert stale[1] in gone and not os.path.exists(stale[1])
+        assert os.path.exists(held[1])  # this process has it open
+    finally:
+        os.close(held[0])
+        for p in (stale[1], held[1]):
+            if os.path.exists(p):
+                os.unlink(p)
+
+
 def test_ring_seconds_is_bounded(tmp_path):
     """Issue 20: `ring_seconds = 1e9` made an 864 TB sparse file in /dev/shm."""
     p = tmp_path / "s.toml"

@@ -37,6 +37,7 @@ import os
 import signal
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -299,15 +300,67 @@ def _rebuild_fd(dup) -> int:
     return dup.detach()
 
 
+def _in_use(paths: set[str]) -> set[str]:
+    """Those of ``paths`` some process has open or mapped (Linux ``/proc``)."""
+    used: set[str] = set()
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            for fd in (proc / "fd").iterdir():
+                try:
+                    t = os.readlink(fd)
+                except OSError:
+                    continue
+                if t in paths:
+                    used.add(t)
+            with open(proc / "maps", encoding="utf-8", errors="replace") as f:
+                for line in f:
+                    t = line.rstrip("\n").rpartition(" ")[2]
+                    if t in paths:
+                        used.add(t)
+        except OSError:
+            continue
+    return used
+
+
+def sweep_stale_rings(shm: str = "/dev/shm", min_age_s: float = 60.0) -> list[str]:
+    """Remove ``hftc-ring-*`` files no process has open or mapped, older than ``min_age_s``
+    (left by versions before issue 20, whose ring kept its name until the writer started);
+    returns what was removed. Linux only (needs ``/proc``)."""
+    if not (os.path.isdir(shm) and os.path.isdir("/proc/self/fd")):
+        return []
+    now = time.time()
+    cand = set()
+    for p in Path(shm).glob("hftc-ring-*.f64"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        if st.st_uid == os.getuid() and now - st.st_mtime > min_age_s:
+            cand.add(str(p))
+    if not cand:
+        return []
+    gone = []
+    for p in sorted(cand - _in_use(cand)):
+        try:
+            os.unlink(p)
+            gone.append(p)
+        except OSError:
+            pass
+    return gone
+
+
 def shm_ring(capacity: int) -> int:
     """An open, already unlinked file of the ring's size under ``/dev/shm`` (its fd).
 
     The name exists only between ``mkstemp`` and ``unlink`` (microseconds): a killed or
     failed run leaves nothing there (issue 20: a ``rig run`` that failed before its writer
-    started left a 26 MB ``hftc-ring-*`` each time). The free space is checked first."""
+    started left a 26 MB ``hftc-ring-*`` each time). Rings such runs left are swept first
+    (:func:`sweep_stale_rings`), then the free space is checked."""
     from hydraulic_ftc.errors import ConfigError
 
     shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
+    if shm is not None:
+        sweep_stale_rings(shm)
     need = ring_bytes(capacity)
     st = os.statvfs(shm or tempfile.gettempdir())
     free = st.f_bavail * st.f_frsize
