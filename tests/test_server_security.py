@@ -444,5 +444,19 @@ def test_guard_names_and_ports():
     assert g.check(_scope("evil.example:8765", None, lan)) is not None
     assert g.check(_scope("192.168.1.21:8765", None, lan)) is not None
     assert SiteGuard(None, "bench.lab").check(_scope("bench.lab:8765")) is None
+    # fetch metadata: another page's GET without Origin (an <img>, a no-cors fetch)
+    g = SiteGuard(None, "127.0.0.1")
+
+    def meta(site, mode, method="GET"):
+        sc = _scope("127.0.0.1:8765")
+        sc["method"] = method
+        sc["headers"] += [(b"sec-fetch-site", site.encode()), (b"sec-fetch-mode", mode.encode())]
+        return g.check(sc)
+
+    assert meta("cross-site", "no-cors") is not None
+    assert meta("same-site", "no-cors") is not None  # another port of 127.0.0.1
+    assert meta("cross-site", "navigate", "POST") is not None  # a form post
+    assert meta("same-origin", "cors") is None and meta("none", "navigate") is None
+    assert meta("cross-site", "navigate") is None  # following a link to the panel
     assert panel_url("0.0.0.0", 8765, "a b/c") == "http://127.0.0.1:8765/panel/?token=a%20b%2Fc"
     assert panel_url("::1", 1, "t") == "http://[::1]:1/panel/?token=t"

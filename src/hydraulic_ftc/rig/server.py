@@ -86,6 +86,8 @@ class SiteGuard:
     * ``Origin``, when the client sends one (browsers do on every cross-origin request, on
       POSTs and on WebSockets), must be such an address too, on the same port. A page from
       another origin (``http://evil.example``, another local port, ``null``) gets 403.
+    * ``Sec-Fetch-Site``, when sent, must be ``same-origin`` or ``none`` (the address typed
+      or opened), except for following a link (a GET navigation).
     """
 
     def __init__(self, app, bound_host: str = "127.0.0.1", extra_hosts=()):
@@ -122,6 +124,14 @@ class SiteGuard:
                     or (port is not None and o_port != port)):
                 return (f"Origin {origin!r} is not this server's page: cross-site requests "
                         "are refused")
+        # browsers also label every request (fetch metadata): a request another page makes
+        # (an image, a script tag, a no-cors fetch: no Origin on a GET) is "cross-site" or
+        # "same-site" (another port); only following a link to the panel is left to it
+        site = headers.get("sec-fetch-site")
+        if site is not None and site not in ("same-origin", "none") and not (
+                scope.get("method") == "GET" and headers.get("sec-fetch-mode") == "navigate"):
+            return (f"a {site} request (Sec-Fetch-Site) is not this server's page: "
+                    "refused")
         return None
 
     async def __call__(self, scope, receive, send):
