@@ -215,6 +215,22 @@ def test_rig_run_bad_options_exit_2_before_anything(tmp_path, args, name):
     assert not out.exists() and _rings() - before == set()
 
 
+@pytest.mark.parametrize("option", ["--bench-port", "--listen-port"])
+def test_rig_run_udp_port_in_use_says_so(tmp_path, option):
+    """Issue 20 "a port in use must say so clearly": `--bench-port` of a port in use ended
+    in "the virtual bench exited with code 2 (see virtual_bench.log)" after the build."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        _one_line_exit2(["rig", "run", "--record", str(tmp_path / "r"), option,
+                         str(s.getsockname()[1])], option, "in use")
+    finally:
+        s.close()
+    assert not (tmp_path / "r").exists()
+
+
 def test_rig_serve_bad_options(tmp_path):
     """Issue 20: `rig serve --port 99999` said "port in use?", `--record-root` a file
     gave a traceback; a port in use must say so."""

@@ -16,7 +16,7 @@ import typer
 
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import ConfigError, HftcError
-from hydraulic_ftc.rig.settings import check_number, check_port, check_seed
+from hydraulic_ftc.rig.options import check_number, check_port, check_seed
 
 rig = typer.Typer(no_args_is_help=True, add_completion=False,
                   help="Real-time runtime at 1 kHz against a (virtual) bench (thesis app. E).")
@@ -88,6 +88,20 @@ def _spawn_bench(plant: Path | None, bench: Path | None, st, seed: int, noise: b
 
     # with --parent: the bench dies with this process, SIGKILL included (PDEATHSIG)
     return spawn(cmd, None if logdir is None else logdir / "virtual_bench.log")
+
+
+def _udp_free(host: str, port: int | None, option: str) -> None:
+    """A UDP port given on the command line must be free here (say so, naming the option)."""
+    if port is None:
+        return
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+    except OSError as e:
+        raise ConfigError(f"{option}: UDP {host}:{port} is in use ({e.strerror}; another "
+                          "run or bench?)") from None
+    finally:
+        s.close()
 
 
 def _publish_bench(con, proc: subprocess.Popen, st, what: str) -> None:
@@ -213,6 +227,9 @@ def run(
         st = _settings(settings, bench_port, listen_port, not noise, bench_host,
                        spawn=backend == "virtual", max_record_mb=max_record_mb)
         sc = load_scenario(scenario)
+        _udp_free(st.link.listen_host, listen_port, "--listen-port")
+        if backend == "virtual":
+            _udp_free(st.link.bench_host, bench_port, "--bench-port")
         # the runtime writes its files as it runs: listed as own now, the previous run's
         # removed (a killed run leaves its own recording marked incomplete, not a mix)
         folder.register(list(RIG_RUN_FILES), fresh=True)

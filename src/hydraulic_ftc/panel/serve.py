@@ -166,7 +166,7 @@ def _write_server_file(session: Path, url: str, token: str) -> None:
 
 def check_options(opt: ServeOptions) -> None:
     """Bad options -> ConfigError naming the option, before anything starts (issue 20)."""
-    from hydraulic_ftc.rig.settings import check_number, check_port, check_seed
+    from hydraulic_ftc.rig.options import check_number, check_port, check_seed
 
     check_port(opt.port, "--port", allow_zero=True)
     check_port(opt.bench_port, "--bench-port")

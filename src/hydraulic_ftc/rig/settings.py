@@ -10,14 +10,12 @@ up to ~10 ms now and then (docs/rig.md, bench/results.json): on a real-time OS u
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hydraulic_ftc.config.loader import load_model
-from hydraulic_ftc.errors import ConfigError
 
 
 class _Strict(BaseModel):
@@ -134,34 +132,6 @@ class RigSettings(_Strict):
         if not lo < hi:
             raise ValueError("limits.soft_stroke_mm: lower limit must be below the upper")
         return self
-
-
-# ---- command-line options of the rig commands (one message each, naming the option) ----
-
-
-def check_port(value: int | None, option: str, allow_zero: bool = False) -> None:
-    """A UDP/TCP port option: 1..65535 (0 too where it means "any free port")."""
-    lo = 0 if allow_zero else 1
-    if value is not None and not lo <= value <= 65535:
-        raise ConfigError(f"{option}: a port is {lo}..65535, got {value}")
-
-
-def check_seed(value: int | None, option: str = "--seed") -> None:
-    if value is not None and not 0 <= value < 2**32:
-        raise ConfigError(f"{option}: a noise seed is 0..{2**32 - 1}, got {value}")
-
-
-def check_number(value: float | None, option: str, lo: float = 0.0, strict: bool = False,
-                 hi: float = float("inf")) -> None:
-    """A finite number >= lo (> lo with ``strict``) and <= hi, or an error naming the option."""
-    if value is None:
-        return
-    ok = math.isfinite(value) and (value > lo if strict else value >= lo) and value <= hi
-    if not ok:
-        rel = ">" if strict else ">="
-        raise ConfigError(f"{option}: expected a finite number {rel} {lo:g}"
-                          + (f" and <= {hi:g}" if math.isfinite(hi) else "")
-                          + f", got {value!r}")
 
 
 def load_settings(path: str | Path | None = None) -> RigSettings:
