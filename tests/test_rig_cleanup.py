@@ -295,6 +295,49 @@ def test_idle_serve_records_almost_nothing(tmp_path):
     assert _files_bytes(tmp_path / "all") > 50 * max(idle_bytes, 1)
 
 
+def test_idle_rig_serve_writes_almost_nothing_and_kill9_leaves_nothing(tmp_path):
+    """Issue 20 done-when, on the real server: 20 s of an idle `hftc rig serve` (it wrote
+    ~65 MB per minute idle) extrapolated to an hour stay under 10 MB; then `kill -9` of the
+    server leaves no bench process and no ring in /dev/shm."""
+    before = _rings()
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path / "xdg"))
+    (tmp_path / "xdg").mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from hydraulic_ftc.cli import app; app()", "rig", "serve",
+         "--port", "0", "--record-root", str(tmp_path / "rec")],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 240
+        line = ""
+        while "panel:" not in line and time.monotonic() < end:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "rig serve ended"
+        assert "panel:" in line
+        kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        bench = [int(k) for k in kids
+                 if b"bench_child" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(bench) == 1
+        session = next((tmp_path / "rec").iterdir())
+
+        def size():
+            return sum(p.stat().st_size for p in session.glob("recording.*"))
+
+        s0 = size()
+        time.sleep(20.0)
+        grown = size() - s0
+        assert grown * 180 < 10e6, grown  # 20 s -> 1 h
+        proc.kill()
+        proc.wait(10)
+        end = time.monotonic() + 10
+        while _alive(bench[0]) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _alive(bench[0]), "the bench outlived rig serve"
+        assert _rings() - before == set()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def test_summary_of_a_session_that_stayed_idle(tmp_path):
     """An idle-only `rig serve` session records no rows; its summary must still be written
     (timing of nothing, no tracking), not fail on empty arrays."""
