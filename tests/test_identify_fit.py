@@ -102,7 +102,15 @@ def test_flow_gains_and_dead_volumes_from_valve_steps(step_recording):
     assert est["flow_gain_load"] == pytest.approx(0.88, rel=0.02)
     assert est["dead_volume_test"] == pytest.approx(1.4, rel=0.05)
     assert est["dead_volume_load"] == pytest.approx(1.4, rel=0.05)
-    assert all(r.determined)
+    det = dict(zip(r.names, r.determined, strict=True))
+    why = dict(zip(r.names, r.reasons, strict=True))
+    assert det["flow_gain_test"] and det["flow_gain_test_neg"] and det["flow_gain_load"]
+    # issue 23, V/beta: beta held, so the dead volumes are not written as determined (a
+    # beta error would go into them); the capacitances V0/beta are reported instead
+    assert not det["dead_volume_test"] and not det["dead_volume_load"]
+    assert "bulk_modulus_bar held at 7000 bar" in why["dead_volume_test"]
+    assert len(r.capacitance) == 4 and all(c["ci95"] > 0 for c in r.capacitance)
+    assert all(np.isfinite(r.ci95)) and all(r.ci95 > r.ci95_independent)
     assert r.rms_scaled_residual == pytest.approx(1.0, abs=0.1)  # down to the sensor noise
     assert r.cost < 0.1 * r.cost_start
 

@@ -4,8 +4,9 @@ The residuals are the differences between the recording's measured signals and t
 model's replay of the same recorded valve commands and supply/tank pressures
 (:mod:`hydraulic_ftc.identify.replay`), each divided by its sensor's noise sigma, over
 windows that each start from the measured state. At the optimum, the covariance of the
-estimates is ``s^2 (J^T J)^-1`` (J the Jacobian of the scaled residuals, ``s^2`` their
-mean square), from which come 95 % confidence intervals and the correlation matrix.
+estimates is the cluster-robust sandwich over the replay windows (:func:`_sandwich`; the
+residuals are correlated within a window), from which come 95 % confidence intervals and
+the correlation matrix; ``s^2 (J^T J)^-1`` (independent residuals) is kept for comparison.
 A parameter is *determined* when its 95 % half-width is below its tolerance (relative,
 or absolute for quantities whose nominal is zero); otherwise it is reported as not
 determined and not written to the bench file. Only parameter names listed in
@@ -147,6 +148,12 @@ def bench_for(base: Bench, values: dict[str, float]) -> Bench:
     return validate_dict(Bench, d, source="identified bench")
 
 
+#: how the intervals are computed (reported in the JSON); see :func:`_sandwich`
+COVARIANCE_METHOD = ("cluster-robust sandwich over replay windows (CR1, t quantile with "
+                     "windows - 1 dof): residuals correlated within a window, windows "
+                     "independent")
+
+
 @dataclass
 class FitResult:
     names: list[str]
@@ -163,14 +170,29 @@ class FitResult:
     rms_scaled_residual: float
     message: str = ""
     misfit: bool = False
+    #: 95 % half-widths from the independent-residual formula s^2 (J^T J)^-1 (for
+    #: comparison only: 3-8x too narrow on correlated residuals, bench/identify_coverage.py)
+    ci95_independent: np.ndarray | None = None
+    #: why a parameter is not determined (None where it is)
+    reasons: list[str | None] = field(default_factory=list)
+    covariance_method: str = COVARIANCE_METHOD
+    n_windows: int = 0
+    #: chamber hydraulic capacitances V0_i / beta_F (what the data determine, V/beta)
+    capacitance: list[dict] = field(default_factory=list)
 
     def table(self) -> list[dict]:
         out = []
         for i, n in enumerate(self.names):
             p = PARAMETERS[n]
+            ci = float(self.ci95[i])
+            ind = None if self.ci95_independent is None else float(self.ci95_independent[i])
             out.append({"name": n, "unit": p.unit, "start": float(self.start[i]),
-                        "estimate": float(self.estimate[i]), "ci95": float(self.ci95[i]),
+                        "estimate": float(self.estimate[i]),
+                        "ci95": ci if np.isfinite(ci) else None,
+                        "ci95_if_independent": ind if ind is None or np.isfinite(ind)
+                        else None,
                         "determined": bool(self.determined[i]),
+                        "reason": self.reasons[i] if i < len(self.reasons) else None,
                         "description": p.description})
         return out
 
@@ -196,7 +218,10 @@ class FitResult:
                 "cost_start": self.cost_start, "cost": self.cost,
                 "n_residuals": self.n_residuals, "nfev": self.nfev,
                 "signals": self.signals, "rms_scaled_residual": self.rms_scaled_residual,
-                "misfit": self.misfit, "message": self.message}
+                "misfit": self.misfit, "message": self.message,
+                "covariance": {"method": self.covariance_method,
+                               "n_windows": self.n_windows},
+                "capacitance": self.capacitance}
 
 
 class Problem:
@@ -274,6 +299,13 @@ class Problem:
         self._checked = True
 
     @property
+    def window_ids(self) -> np.ndarray:
+        """Replay window of each residual (the order of :meth:`residuals`)."""
+        n = [len(range(0, len(w.rec.t), self.decimate)) * len(self.signals)
+             for w in self.windows]
+        return np.repeat(np.arange(len(self.windows)), n)
+
+    @property
     def n_res(self) -> int:
         return sum(len(range(0, len(w.rec.t), self.decimate)) for w in self.windows) * len(
             self.signals)
@@ -338,22 +370,33 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
     s2 = float(sol.fun @ sol.fun) / max(m - k, 1)
     J = sol.jac / typ[None, :]  # d r / d theta
     sol.x = np.clip(theta(sol.x), lo, hi)
-    cov = _covariance(J, s2)
-    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
-    sd[~np.isfinite(np.diag(cov))] = np.inf
-    ci = 1.96 * sd
+    groups = prob.window_ids
+    n_win = int(groups.max()) + 1 if groups.size else 0
+    cov_ind = _covariance(J, s2)
+    cov, q = _sandwich(J, sol.fun, groups)
+    ci_ind = 1.96 * _sd(cov_ind)
+    sd = _sd(cov)
+    ci = q * sd
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     corr[~np.isfinite(corr)] = np.nan
-    det = []
+    det, why = [], []
     for i, n in enumerate(prob.names):
         p = PARAMETERS[n]
         lim = p.tol if p.absolute else p.tol * abs(sol.x[i])
         at_bound = min(sol.x[i] - lo[i], hi[i] - sol.x[i]) < 1e-6 * (hi[i] - lo[i])
-        ok = bool(np.isfinite(ci[i]) and ci[i] <= lim)
-        if at_bound and not (p.absolute and sol.x[i] - lo[i] < 1e-6 * (hi[i] - lo[i])):
-            ok = False  # stuck at a limit: the data push it outside the physical range
-        det.append(ok)
+        reason = None
+        if not np.isfinite(ci[i]):
+            reason = "no interval: the recordings do not see this parameter"
+        elif ci[i] > lim:
+            reason = f"95 % interval +-{ci[i]:.3g} wider than the tolerance {lim:.3g}"
+        elif at_bound and not (p.absolute and sol.x[i] - lo[i] < 1e-6 * (hi[i] - lo[i])):
+            # stuck at a limit: the data push it outside the physical range
+            reason = f"at the limit of its range [{lo[i]:g}, {hi[i]:g}]"
+        elif n in HELD_BIAS and not any(h in prob.names for h in HELD_BIAS[n]):
+            reason = HELD_REASON[n].format(value=_held_value(base, HELD_BIAS[n][0]))
+        det.append(reason is None)
+        why.append(reason)
     msg = sol.message
     misfit = bool(np.sqrt(s2) > max_misfit)
     if misfit:
@@ -362,9 +405,128 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
                f"{np.sqrt(s2):.2f} > {max_misfit:g} (1 = sensor noise); no estimate is "
                "taken. Fit the parameters the experiment excites together, or check the "
                "recording and the channel map")
+        why = [f"misfit: RMS scaled residual {np.sqrt(s2):.2f} > {max_misfit:g}"] * len(det)
+    caps = capacitances(base, prob.names, sol.x, cov, q, misfit)
     return FitResult(prob.names, sol.x, ci, corr, det, x0, float(0.5 * r0 @ r0),
                      float(sol.cost), m, prob.nfev, prob.signals, float(np.sqrt(s2)),
-                     msg, misfit)
+                     msg, misfit, ci_ind, why, COVARIANCE_METHOD, n_win, caps)
+
+
+#: parameters whose error a held (not fitted) parameter would be absorbed into: a dead
+#: volume and beta_F enter the pressure build-up only as V/beta (5.12), so a dead volume
+#: fitted with beta_F held takes up beta's error (issue 23: +25 % with beta 6000 bar in
+#: the plant, "determined")
+HELD_BIAS = {"dead_volume_test": ("bulk_modulus_bar",),
+             "dead_volume_load": ("bulk_modulus_bar",)}
+HELD_REASON = {n: ("bulk_modulus_bar held at {value:g} bar: dead volume and bulk modulus "
+                   "enter the pressure dynamics as V/beta, so a beta error goes into the "
+                   "volume; the capacitance V/beta is reported instead (fit "
+                   "bulk_modulus_bar too to separate them)") for n in HELD_BIAS}
+
+
+def _held_value(base: Bench, name: str) -> float:
+    return float(PARAMETERS[name].get(base))
+
+
+def _sd(cov: np.ndarray) -> np.ndarray:
+    d = np.diag(cov)
+    sd = np.sqrt(np.clip(np.where(np.isfinite(d), d, 0.0), 0, None))
+    sd[~np.isfinite(d)] = np.inf
+    return sd
+
+
+#: the chambers and which cylinder's dead-volume factor scales them
+_CHAMBERS = (("1 (test, piston side)", "dead_volume_test", 0, "test_cylinder",
+              "dead_volume_piston_l"),
+             ("2 (test, rod side)", "dead_volume_test", 1, "test_cylinder", "dead_volume_rod_l"),
+             ("3 (load, piston side)", "dead_volume_load", 2, "load_cylinder",
+              "dead_volume_piston_l"),
+             ("4 (load, rod side)", "dead_volume_load", 3, "load_cylinder",
+              "dead_volume_rod_l"))
+CAPACITANCE_UNIT = "cm3/bar"
+CAPACITANCE_TOL = 0.15  # relative 95 % half-width below which it counts as determined
+
+
+def capacitances(base: Bench, names: list[str], est: np.ndarray, cov: np.ndarray,
+                 q: float, misfit: bool = False) -> list[dict]:
+    """Hydraulic capacitance C_i = V0_i / beta_F of each chamber at mid-stroke [cm3/bar]
+    (V0_i of (5.6)-(5.7), the dead volume scaled by the fitted factor) with its 95 %
+    interval (delta method on the fit's covariance). Only for the cylinders whose dead
+    volume, or beta_F, is fitted. With beta_F held the value and interval are reported but
+    not as determined: they are conditional on the held beta_F."""
+    from hydraulic_ftc.config.derived import chamber_volumes_at_zero
+
+    idx = {n: i for i, n in enumerate(names)}
+    ib = idx.get("bulk_modulus_bar")
+    beta = float(est[ib]) if ib is not None else base.fluid.bulk_modulus_bar
+    v0 = chamber_volumes_at_zero(base)
+    d = base.model_dump()
+    out = []
+    for label, vname, j, sec, fld in _CHAMBERS:
+        iv = idx.get(vname)
+        if iv is None and ib is None:
+            continue
+        vd = d[sec][fld] * 1e-3  # m3
+        f = float(est[iv]) if iv is not None else 1.0
+        vol = v0[j] + (f - 1.0) * vd
+        c = vol / beta  # m3/bar
+        g = np.zeros(len(names))
+        if iv is not None:
+            g[iv] = vd / beta
+        if ib is not None:
+            g[ib] = -c / beta
+        var = float(g @ cov @ g) if np.all(np.isfinite(cov[np.ix_(g != 0, g != 0)])) \
+            else np.inf
+        hw = q * np.sqrt(max(var, 0.0)) if np.isfinite(var) else np.inf
+        ok = bool(np.isfinite(hw) and hw <= CAPACITANCE_TOL * c and not misfit)
+        reason = None
+        if misfit:
+            reason = "misfit: no estimate is taken"
+        elif not np.isfinite(hw):
+            reason = "no interval: the recordings do not see it"
+        elif hw > CAPACITANCE_TOL * c:
+            reason = "95 % interval wider than 15 %"
+        elif ib is None:
+            ok = False  # V0 = dead + stroke part: one beta error biases each chamber apart
+            reason = (f"conditional on bulk_modulus_bar held at {beta:g} bar: the stroke "
+                      "part of the chamber volume is not scaled with beta, so a beta error "
+                      "biases each chamber differently (beyond this interval, "
+                      "bench/identify_coverage.py); fit bulk_modulus_bar")
+        out.append({"chamber": label, "unit": CAPACITANCE_UNIT,
+                    "estimate": c * 1e6, "ci95": hw * 1e6 if np.isfinite(hw) else None,
+                    "determined": ok, "reason": reason,
+                    "beta": "fitted" if ib is not None else f"held at {beta:g} bar",
+                    "volume_l": vol * 1e3})
+    return out
+
+
+def _sandwich(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, float]:
+    """Cluster-robust covariance over replay windows and its 95 % quantile.
+
+    cov = (J^T J)^-1 (sum_w J_w^T r_w r_w^T J_w) (J^T J)^-1 * G/(G-1) * (m-1)/(m-k)
+    (CR1), G the number of windows, and the Student t quantile with G - 1 degrees of
+    freedom. Each window is a replay started from the measured state, so the errors that
+    make the residuals correlated (initial-state error, pressure-sensor lag, closed-loop
+    drift, model error) live within a window and are taken as they are, at every lag and
+    across signals; windows are taken as independent. Directions the data do not see get
+    infinite variance (as :func:`_covariance`).
+    """
+    from scipy import stats
+
+    m, k = J.shape
+    bread = _covariance(J, 1.0)  # (J^T J)^-1, inf on unseen directions
+    G = int(groups.max()) + 1 if groups.size else 0
+    if G < 2:
+        return np.full((k, k), np.inf), np.inf
+    score = J * r[:, None]
+    S = np.zeros((G, k))
+    np.add.at(S, groups, score)
+    meat = S.T @ S * (G / (G - 1)) * ((m - 1) / max(m - k, 1))
+    fin = np.isfinite(np.diag(bread))
+    cov = np.full((k, k), np.inf)
+    b = bread[np.ix_(fin, fin)]
+    cov[np.ix_(fin, fin)] = b @ meat[np.ix_(fin, fin)] @ b
+    return cov, float(stats.t.ppf(0.975, G - 1))
 
 
 def _covariance(J: np.ndarray, s2: float) -> np.ndarray:

@@ -52,6 +52,9 @@ class DirectionFit:
     coulomb_max_n: float | None = None  # calibration +0.75 bar
     stribeck: dict = field(default_factory=dict)
     note: str = ""
+    #: F_c and B have 95 % intervals (>= 3 runs at different speeds); a value without an
+    #: interval is reported with the reason and not written
+    determined: bool = False
 
 
 @dataclass
@@ -71,7 +74,7 @@ class FrictionResult:
 
     @property
     def determined(self) -> bool:
-        return self.positive.coulomb_n is not None and self.negative.coulomb_n is not None
+        return self.positive.determined and self.negative.determined
 
     def combined(self) -> dict[str, float] | None:
         """Direction-averaged values for the bench file (which holds one F_c and one B)."""
@@ -202,6 +205,11 @@ def identify_friction(recs: list[Recording], bench: Bench, min_runs: int = 2,
         d.coulomb_n, d.viscous_ns_m = float(fc), float(b)
         d.coulomb_ci95_n = None if cfc is None else float(cfc)
         d.viscous_ci95_ns_m = None if cb is None else float(cb)
+        d.determined = cfc is not None and cb is not None
+        if not d.determined:
+            d.note = (f"not determined: {len(ss)} runs for the 2 parameters F_c and B leave "
+                      "no degree of freedom for an interval; needs >= 3 runs at different "
+                      "speeds")
         # worst-case calibration offsets: the net force moves by -+ sens (C.1.1)
         d.coulomb_min_n, d.coulomb_max_n = float(fc - sens), float(fc + sens)
         d.stribeck = _stribeck(speeds, forces, ssr, slow_speed_m_s)
