@@ -240,7 +240,15 @@ class _Drain:
             block = np.concatenate(self._pending)
             self._pending = []
             self._pending_rows = 0
-            self.write_block(block)
+            # blocks of at most block_rows: the size limit and the disk check act
+            # between them (one block over at worst, however long the writer slept)
+            n = block.shape[0]
+            step = max(self.block_rows, 1)
+            for i in range(0, n, step):
+                if self.k[K_FAULT] != FAULT_NONE:
+                    self.k[K_DROPPED] += n - i
+                    break
+                self.write_block(block[i:i + step])
 
     def step(self) -> None:
         """One wake-up of the writer. After an error, a full disk or the size limit it
