@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import os
 import statistics
 import subprocess
 import sys
@@ -54,6 +55,7 @@ def main() -> None:
         "import_hydraulic_ftc": wall([py, "-c", "import hydraulic_ftc"], a.repeat),
         "python_bare": wall([py, "-c", "pass"], a.repeat),
         "heavy_modules_imported_by_cli": heavy.split(",") if heavy else [],
+        "load_average_1_5_15": [round(x, 2) for x in os.getloadavg()],
         "target": "hftc --help <= 0.5 s (issue 24)",
     }
     for k, v in entry.items():
