@@ -610,6 +610,9 @@ def _register_subcommands() -> None:
     from hydraulic_ftc.cli_panel import register as register_panel  # after the rig group
 
     register_panel(app)
+    from hydraulic_ftc.cli_faults import register as register_faults  # noqa: I001
+
+    register_faults(app)
 
 
 _register_subcommands()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hydraulic_ftc.config import fault_catalogue
 from hydraulic_ftc.config.iarc import THETA_NAMES, THETA_UNITS
 from hydraulic_ftc.config.presets import (
     DEFAULT_ESTIMATOR,
@@ -51,15 +52,9 @@ TABLE_COLUMNS = (
 )
 EXTRA_SCENARIOS = ("mass_ramp", "viscous_step", "no_mass_emulation", "supply_drop")
 TRAJECTORIES = ("pulse", "sine")
-# parameter -> scenario signals whose changes are its fault events
-EVENT_SIGNALS = {
-    0: ("emulated_mass_kg",),
-    1: ("emulated_viscous_ns_m",),
-    2: ("emulated_coulomb_n",),
-    4: ("air_ratio",),
-    5: ("internal_leak_mm2", "external_leak_1_mm2"),
-    6: ("internal_leak_mm2", "external_leak_2_mm2"),
-}
+# parameter (0-based) -> scenario signals whose changes are its fault events, from the fault
+# catalogue's "moves θ"; θ4 (D1n) left out: its truth here is 0 (true_parameters)
+EVENT_SIGNALS = fault_catalogue.signals_by_theta(exclude=(4,))
 DECIMATE = 20  # 1 kHz -> 50 Hz for the plotted signals
 TRUTH_SMOOTH_S = 1.0  # flow/bulk truths vary with every stroke; compared as 1 s means
 CONVERGE_BAND = 0.05  # "to within 5 % of the change"
@@ -705,6 +700,26 @@ def _campaign_json(results, opt, wall_s) -> dict:
     }
 
 
+def _faults_markdown(opt) -> list[str]:
+    """"Faults injected": each scenario's fault classes, labelled as the catalogue does."""
+    from hydraulic_ftc.config.scenario import load_scenario
+
+    L = ["## Faults injected", "",
+         "Per scenario, the fault classes it sets (config/fault_catalogue.py; `hftc faults`), "
+         "from their smallest to their largest value over the scenario, and the estimates "
+         "they move.", ""]
+    for name in opt.scenarios:
+        parts = []
+        for f, lo, hi in load_scenario(name).injected():
+            val = f"{lo:g}" if lo == hi else f"{lo:g} to {hi:g}"
+            unit = "" if f.unit == "-" else f" {f.unit}"
+            moves = ", ".join(f"θ{i}" for i in f.thetas) or "no θ"
+            parts.append(f"{f.label} {val}{unit} ({moves})")
+        L.append(f"- `{name}`: " + ("; ".join(parts) if parts else "none"))
+    L.append("")
+    return L
+
+
 def _markdown(results, opt, doc, fig_files, summary_fig, wall_s) -> str:
     by = {(r["scenario"], r["trajectory"]): r for r in results}
     iarc = doc["iarc"]
@@ -729,6 +744,7 @@ def _markdown(results, opt, doc, fig_files, summary_fig, wall_s) -> str:
              f"discretised {iarc.get('force_c2d')}, velocity feed-forward "
              f"{_fmt(iarc.get('load_feedforward_gain'), 3)} 1/(m/s))")
     L.append("")
+    L += _faults_markdown(opt)
     L.append("## Table 11.2 analogue: position error [mm]")
     L.append("")
     L.append("`true` = reference minus the true rod position; `seen` = filtered reference minus "

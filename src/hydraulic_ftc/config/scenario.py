@@ -13,9 +13,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, create_model, model_validator
 
 from hydraulic_ftc import faults
+from hydraulic_ftc.config import fault_catalogue as fc
 from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.iarc import InitialEstimates
 from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model, validate_dict
@@ -24,33 +25,18 @@ from hydraulic_ftc.errors import ConfigError
 SCENARIO_DIR = DATA_DIR / "scenarios"
 
 
-class Signals(BaseModel):
-    """Time profiles (see :mod:`hydraulic_ftc.faults`); a missing entry keeps its default."""
-
-    model_config = STRICT
-
-    emulated_mass_kg: faults.Profile | None = None  # added to the bench's own moving mass
-    emulated_viscous_ns_m: faults.Profile | None = None  # added to the bench's B
-    emulated_coulomb_n: faults.Profile | None = None  # added to the bench's F_c
-    disturbance_force_n: faults.Profile | None = None  # external force opposing +x
-    air_ratio: faults.Profile | None = None  # eps_A0 in [0, 0.05]
-    internal_leak_mm2: faults.Profile | None = None  # A_LeakInt (5.9)
-    external_leak_1_mm2: faults.Profile | None = None  # A_LeakExt1 (5.10)
-    external_leak_2_mm2: faults.Profile | None = None  # A_LeakExt2 (5.11)
-    supply_pressure_bar: faults.Profile | None = None
-
-
-_LIMITS = {  # field: (min, max) of any sampled value
-    "emulated_mass_kg": (-20.0, 20000.0),
-    "emulated_viscous_ns_m": (-18000.0, 1e5),
-    "emulated_coulomb_n": (-200.0, 1e4),
-    "disturbance_force_n": (-5e4, 5e4),
-    "air_ratio": (0.0, 0.05),
-    "internal_leak_mm2": (0.0, 100.0),
-    "external_leak_1_mm2": (0.0, 100.0),
-    "external_leak_2_mm2": (0.0, 100.0),
-    "supply_pressure_bar": (0.0, 400.0),  # down to tank pressure: a lost pump
-}
+# one optional time profile per fault class of the catalogue (config/fault_catalogue.py:
+# keys, units, ranges and defaults live there, once); a missing entry keeps its default
+Signals = create_model(
+    "Signals",
+    __config__=STRICT,
+    __doc__="Time profiles (see :mod:`hydraulic_ftc.faults`), one per fault class of "
+            ":mod:`hydraulic_ftc.config.fault_catalogue`; a missing entry keeps its default.",
+    __module__=__name__,
+    **{f.signal: (faults.Profile | None, Field(
+        default=None, description=f"{f.label} [{f.unit}], {f.range_text}: {f.description}"))
+       for f in fc.CATALOGUE},
+)
 
 
 # mismatch factor: (bench sections and fields it multiplies)
@@ -158,21 +144,26 @@ class Scenario(BaseModel):
             raise ValueError(f"trajectory: {self.trajectory!r} is not one of {TRAJECTORY_NAMES}")
         return self
 
+    def injected(self, dt: float = 1e-3) -> list[tuple[fc.FaultClass, float, float]]:
+        """(fault class, smallest, largest value) of each signal the scenario sets, over
+        its duration on a ``dt`` grid (catalogue order; reports label them)."""
+        t = np.arange(int(round(self.duration_s / dt)) + 1) * dt
+        sig = self.sampled(t)
+        return [(f, float(sig[f.signal].min()), float(sig[f.signal].max()))
+                for f in fc.CATALOGUE if getattr(self.signals, f.signal) is not None]
+
     def sampled(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """Every signal on the grid ``t`` (units of the key names), range-checked."""
-        defaults = {"emulated_mass_kg": 6500.0, "supply_pressure_bar": None}
         out = {}
-        for name in Signals.model_fields:
-            prof = getattr(self.signals, name)
-            if prof is None and defaults.get(name, 0.0) is None:
+        for f in fc.CATALOGUE:
+            prof = getattr(self.signals, f.signal)
+            if prof is None and f.default is None:  # the bench file's value
                 continue
-            arr = faults.sample(prof, t, default=defaults.get(name, 0.0))
-            lo, hi = _LIMITS[name]
-            if not np.all(np.isfinite(arr)) or arr.min() < lo or arr.max() > hi:
-                raise ConfigError(
-                    f"scenario {self.name!r}: signals.{name}: values must lie in [{lo}, {hi}]"
-                )
-            out[name] = arr
+            arr = faults.sample(prof, t, default=f.default)
+            bad = f.out_of_range(float(arr.min()), float(arr.max()))  # NaN: refused too
+            if bad:
+                raise ConfigError(f"scenario {self.name!r}: signals.{f.signal}: {bad}")
+            out[f.signal] = arr
         return out
 
 

@@ -51,6 +51,7 @@ CS_M_EMU = 0  # emulated extra mass [kg] for the load force reference (B.2)
 CS_B_EMU = 1  # emulated extra viscous friction [Ns/m]
 CS_FC_EMU = 2  # emulated extra Coulomb friction [N]
 N_CSCHED = 3
+CSCHED_NAMES = ("m_emu", "b_emu", "fc_emu")  # config.fault_catalogue emulated_column
 
 # --- diagnostics recorded per sample -------------------------------------------------------
 DIAG_NAMES = (

@@ -32,6 +32,8 @@
                                           to a TOML file of the session and selected
   ``POST /panel/api/faults``              fault injection on the virtual bench (its
                                           :class:`~hydraulic_ftc.rig.virtual_bench.FaultSet`)
+  ``GET  /panel/api/faults/catalogue``    the fault classes the table offers (from
+                                          config/fault_catalogue.py: field, label, unit, range)
   ``POST /panel/api/faults/clear``        back to the bench file's values
   ``POST /panel/api/bench/reset_plant``   virtual bench: rod at rest at mid-stroke (idle only)
   ``GET  /panel/api/events``              the session's event log (every command and fault
@@ -69,14 +71,13 @@ from fastapi.staticfiles import StaticFiles
 from starlette.middleware import Middleware
 from starlette.middleware.base import BaseHTTPMiddleware
 
+from hydraulic_ftc.config import fault_catalogue
 from hydraulic_ftc.errors import ConfigError, HftcError
 
 STATIC_DIR = Path(__file__).with_name("static")
 FILES = {"tdms": "recording.tdms", "parquet": "recording.parquet", "events": "events.jsonl",
          "summary": "summary.json"}
-FAULT_FIELDS = ("added_mass_kg", "added_viscous_ns_m", "added_coulomb_n", "internal_leak_mm2",
-                "external_leak_1_mm2", "external_leak_2_mm2", "air_ratio",
-                "supply_pressure_bar")
+FAULT_FIELDS = fault_catalogue.BENCH_FIELDS  # the panel's fault table (GET .../faults/catalogue)
 MONITOR_COLUMNS = (
     "seq", "t", "mode", "latch_reason", "traj_t", "x_meas", "x", "x_ref", "p1_meas", "p2_meas",
     "p3_meas", "p4_meas", "ps_meas", "pt_meas", "u_t_v", "u_l_v", "u_t", "u_l", "enable",
@@ -448,6 +449,12 @@ def attach(app, ctx: PanelContext):
         return res
 
     # ---- faults on the virtual bench ----
+    @panel.get("/api/faults/catalogue")
+    async def faults_catalogue():
+        """The fault table's rows: the catalogue's classes (bench field, label, unit, range)."""
+        return {"faults": [r for r in fault_catalogue.as_records()
+                           if r["bench_field"] in FAULT_FIELDS]}
+
     @panel.post("/api/faults")
     async def faults(request: Request):
         from hydraulic_ftc.rig.virtual_bench import validate_faults

@@ -30,12 +30,15 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from numba import njit
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, ConfigDict, Field, create_model
+from pydantic_core import PydanticCustomError
 
 from hydraulic_ftc.config import Bench, load_bench
+from hydraulic_ftc.config import fault_catalogue as fc
 from hydraulic_ftc.config.derived import (
     constant_schedule_row,
     plant_params,
@@ -83,34 +86,33 @@ def io_vectors(bench: Bench):
     return gain, offset, raw_lo, raw_hi, out_scale, out_offset
 
 
-class FaultSet(BaseModel):
-    """Fault injection on the virtual plant (engineering units in the names); None = keep."""
+def _fault_field(f: fc.FaultClass):
+    """An optional float checked against the catalogue's range, with the scenario's message."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    def check(v: float | None) -> float | None:
+        if v is not None and (bad := f.out_of_range(v, v)):
+            raise PydanticCustomError("fault_range", bad)
+        return v
 
-    added_mass_kg: float | None = Field(None, ge=-20.0, le=2e4)
-    added_viscous_ns_m: float | None = Field(None, ge=-1.8e4, le=1e5)
-    added_coulomb_n: float | None = Field(None, ge=-200.0, le=1e4)
-    disturbance_force_n: float | None = Field(None, ge=-5e4, le=5e4)
-    air_ratio: float | None = Field(None, ge=0.0, le=0.05)
-    internal_leak_mm2: float | None = Field(None, ge=0.0, le=100.0)
-    external_leak_1_mm2: float | None = Field(None, ge=0.0, le=100.0)
-    external_leak_2_mm2: float | None = Field(None, ge=0.0, le=100.0)
-    supply_pressure_bar: float | None = Field(None, gt=1.0, le=400.0)
+    return (Annotated[float | None, AfterValidator(check)],
+            Field(None, description=f"{f.label} [{f.unit}]",
+                  json_schema_extra={"minimum": f.lo, "maximum": f.hi}))
 
 
-# fault name -> (schedule column, factor to SI)
-FAULT_COLUMNS = {
-    "added_mass_kg": (ix.S_M_ADD, 1.0),
-    "added_viscous_ns_m": (ix.S_B_ADD, 1.0),
-    "added_coulomb_n": (ix.S_FC_ADD, 1.0),
-    "disturbance_force_n": (ix.S_FEXT, 1.0),
-    "air_ratio": (ix.S_EPS, 1.0),
-    "internal_leak_mm2": (ix.S_ALI, 1e-6),
-    "external_leak_1_mm2": (ix.S_ALE1, 1e-6),
-    "external_leak_2_mm2": (ix.S_ALE2, 1e-6),
-    "supply_pressure_bar": (ix.S_PS, 1e5),
-}
+# Fault injection on the virtual plant: one field per class of the fault catalogue
+# (config/fault_catalogue.py; engineering units in the names); None = keep
+FaultSet = create_model(
+    "FaultSet",
+    __config__=ConfigDict(extra="forbid", frozen=True),
+    __doc__="Fault injection on the virtual plant (engineering units in the names); "
+            "None = keep. Fields, ranges and columns: config/fault_catalogue.py.",
+    __module__=__name__,
+    **{f.bench_field: _fault_field(f) for f in fc.CATALOGUE},
+)
+
+# fault name -> (schedule column, factor to SI): the virtual bench acts on the plant, so an
+# emulated (load-cylinder) fault drives its plant column here, as load_mode = "ideal" does
+FAULT_COLUMNS = {f.bench_field: (f.schedule_index, f.si_factor) for f in fc.CATALOGUE}
 
 
 def validate_faults(values: dict) -> dict[int, float]:
@@ -211,10 +213,12 @@ class VirtualPlant:
                 (volts[1] - self.out_offset[1]) / self.out_scale[1])
 
     def apply_faults(self, cols: dict[int, float]) -> None:
+        ps, pt = cols.get(ix.S_PS, self.sched[ix.S_PS]), self.sched[ix.S_PT]
+        if pt > ps:  # as the simulator's build_schedule: down to tank pressure (a lost pump)
+            raise ConfigError("supply_pressure_bar: must not fall below the tank pressure "
+                              f"({pt / 1e5:g} bar)")  # checked first: nothing is applied
         for c, v in cols.items():
             self.sched[c] = v
-        if self.sched[ix.S_PT] >= self.sched[ix.S_PS]:
-            raise ConfigError("supply_pressure_bar: must stay above the tank pressure")
 
     def faults_now(self) -> dict[str, float]:
         return {k: float(self.sched[c] / f) for k, (c, f) in FAULT_COLUMNS.items()}
@@ -225,7 +229,7 @@ def scenario_plant_schedule(bench: Bench, scenario: str, duration_s: float | Non
     """The plant-side time profiles of a scenario (as the simulator builds them), (n, N_SCHED)."""
     from hydraulic_ftc.config.scenario import load_scenario
     from hydraulic_ftc.control import iarc_controller as ic
-    from hydraulic_ftc.sim.simulate import _scenario_inputs, build_schedule
+    from hydraulic_ftc.sim.simulate import build_schedule, scenario_inputs
 
     sc = load_scenario(scenario)
     if load_mode is not None:
@@ -233,7 +237,7 @@ def scenario_plant_schedule(bench: Bench, scenario: str, duration_s: float | Non
     d = sc.duration_s if duration_s is None else float(duration_s)
     t = np.arange(int(round(d / dt)) + 1) * dt
     csched = np.zeros((len(t), ic.N_CSCHED))
-    inputs = _scenario_inputs(sc, t, {}, csched)
+    inputs = scenario_inputs(sc, t, {}, csched)
     return np.ascontiguousarray(build_schedule(bench, t, inputs))
 
 
@@ -288,8 +292,8 @@ class BenchServer:
                     "x_m": float(pl.s[ix.X_POS]), "realtime": self.realtime}
         if op == "fault":
             cols = validate_faults(req.get("set", {}))
-            self.overrides.update(cols)
             pl.apply_faults(cols)
+            self.overrides.update(cols)
             return {"faults": pl.faults_now()}
         if op == "clear":
             self.overrides.clear()

@@ -13,7 +13,7 @@ import numpy as np
 
 from hydraulic_ftc import limits
 from hydraulic_ftc import trajectories as tr
-from hydraulic_ftc.config import Bench, load_bench
+from hydraulic_ftc.config import Bench, fault_catalogue, load_bench
 from hydraulic_ftc.config.derived import (
     constant_schedule_row,
     plant_params,
@@ -295,7 +295,7 @@ def prepare(
     csched = np.zeros((n, ic.N_CSCHED))
     warnings: list[str] = []
     if scenario is not None:
-        inputs = _scenario_inputs(scenario, t, inputs, csched)
+        inputs = scenario_inputs(scenario, t, inputs, csched)
         warnings += events_after_end(scenario, float(t[-1]))
     sched = build_schedule(bench, t, inputs)
     _check_total_mechanics(bench, sched, csched)
@@ -536,23 +536,24 @@ def events_after_end(sc: Scenario, t_end: float) -> list[str]:
     return out
 
 
-def _scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarray) -> dict:
-    """Plant inputs (SI) and controller schedule from the scenario's signals."""
+def scenario_inputs(sc: Scenario, t: np.ndarray, inputs: dict, csched: np.ndarray) -> dict:
+    """Plant inputs (SI) and controller schedule from the scenario's signals.
+
+    Each signal goes where the fault catalogue (:mod:`hydraulic_ftc.config.fault_catalogue`)
+    says: ``value * si_factor`` into its plant schedule column, or, for a fault the load
+    cylinder emulates (``load_mode = "force_controller"``), into the controller schedule's
+    emulation column (written into ``csched``). Explicit ``inputs`` win.
+    """
     sig = sc.sampled(t)
-    out = {
-        "f_ext": sig["disturbance_force_n"],
-        "air_ratio": sig["air_ratio"],
-        "a_leak_int": sig["internal_leak_mm2"] * 1e-6,
-        "a_leak_ext1": sig["external_leak_1_mm2"] * 1e-6,
-        "a_leak_ext2": sig["external_leak_2_mm2"] * 1e-6,
-    }
-    if "supply_pressure_bar" in sig:
-        out["ps"] = sig["supply_pressure_bar"] * 1e5
-    emu = (sig["emulated_mass_kg"], sig["emulated_viscous_ns_m"], sig["emulated_coulomb_n"])
-    if sc.load_mode == "ideal":
-        out["mass_add"], out["viscous_add"], out["coulomb_add"] = emu
-    else:
-        csched[:, ic.CS_M_EMU], csched[:, ic.CS_B_EMU], csched[:, ic.CS_FC_EMU] = emu
+    out = {}
+    for f in fault_catalogue.CATALOGUE:
+        if f.signal not in sig:  # supply pressure absent: the bench file's
+            continue
+        value = sig[f.signal] * f.si_factor  # x 1.0 is exact: bit for bit the signal
+        if f.emulated_column is not None and sc.load_mode != "ideal":
+            csched[:, ic.CSCHED_NAMES.index(f.emulated_column)] = value
+        else:
+            out[f.column] = value
     out.update(inputs)  # explicit inputs win
     return out
 

@@ -24,16 +24,8 @@ if (!LABEL) {
   sessionStorage.setItem("hftc-label", LABEL);
 }
 
-const FAULTS = [
-  ["added_mass_kg", "emulated extra mass", "kg"],
-  ["added_viscous_ns_m", "extra viscous friction", "Ns/m"],
-  ["added_coulomb_n", "extra Coulomb friction", "N"],
-  ["internal_leak_mm2", "internal leak needle", "mm\u00b2"],
-  ["external_leak_1_mm2", "external leak, chamber 1", "mm\u00b2"],
-  ["external_leak_2_mm2", "external leak, chamber 2", "mm\u00b2"],
-  ["air_ratio", "air ratio \u03b5", "-"],
-  ["supply_pressure_bar", "supply pressure", "bar"],
-];
+// [bench field, label, unit, [lo, hi]]: from the fault catalogue (GET /panel/api/faults/catalogue)
+let FAULTS = [];
 // theta_i: label, factor SI -> display, display unit
 const THETA = [
   ["\u03b81 mass", 1, "kg"], ["\u03b82 viscous", 1, "Ns/m"], ["\u03b83 Coulomb", 1, "N"],
@@ -348,11 +340,15 @@ async function loadGains() {
   } catch (e) { say("ctrl-msg", e.message, false); }
 }
 
-function buildFaultTable() {
+async function buildFaultTable() {
   const tb = $("fault-table");
-  for (const [k, label, unit] of FAULTS) {
+  try {
+    const cat = await api("GET", "/panel/api/faults/catalogue");
+    FAULTS = cat.faults.map((f) => [f.bench_field, f.label, f.unit.replace("mm2", "mm\u00b2"), f.range]);
+  } catch (e) { say("fault-msg", "fault catalogue: " + e.message, false); return; }
+  for (const [k, label, unit, [lo, hi]] of FAULTS) {
     const tr = document.createElement("tr");
-    tr.innerHTML = `<td>${label} [${unit}]</td><td><input id="fault-${k}" type="text" placeholder="keep"></td><td id="cur-${k}"></td>`;
+    tr.innerHTML = `<td>${escapeHtml(label)} [${escapeHtml(unit)}]</td><td><input id="fault-${k}" type="text" placeholder="keep" title="${lo} to ${hi}"></td><td id="cur-${k}"></td>`;
     tb.appendChild(tr);
   }
 }
