@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hydraulic_ftc.config import Bench
+from hydraulic_ftc.config import Bench, fault_catalogue
 from hydraulic_ftc.config.derived import constant_schedule_row, plant_params
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import chamber_flows
@@ -76,8 +76,8 @@ class Truth:
         cols = {"t": np.arange(n, dtype=float), "p1": p1, "p2": p2, "ps": rows["ps_meas"],
                 "pt": rows["pt_meas"], "q_leak_int": ql[:, 0], "q_leak_ext1": ql[:, 1],
                 "q_leak_ext2": ql[:, 2]}
-        sig = {"emulated_mass_kg": rows["m_emu"] + sched[ix.S_M_ADD],
-               "emulated_viscous_ns_m": rows["b_emu"] + sched[ix.S_B_ADD],
-               "emulated_coulomb_n": rows["fc_emu"] + sched[ix.S_FC_ADD],
-               "air_ratio": np.full(n, sched[ix.S_EPS])}
+        # a load-emulated fault: what the force controller emulates + what the bench adds
+        sig = {f.signal: rows[f.emulated_column] + sched[f.schedule_index]
+               for f in fault_catalogue.CATALOGUE if f.emulated_column is not None}
+        sig["air_ratio"] = np.full(n, sched[ix.S_EPS])
         return true_parameters(_Result(self.bench, cols), _Signals(sig))
