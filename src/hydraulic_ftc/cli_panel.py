@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from hydraulic_ftc.config.presets import DEFAULT_ESTIMATOR
+from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import HftcError
 
 
