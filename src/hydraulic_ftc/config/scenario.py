@@ -4,7 +4,9 @@ Units are in the key names. Physical faults act on the plant (leakage areas, air
 supply pressure, disturbance force); force-related faults are *emulated* by the load
 cylinder (app. B): the emulated mass and friction are added by the force controller, or
 directly to the plant in ``load_mode = "ideal"`` (so force-controller effects can be told
-apart from IARC effects, ch. 12.7).
+apart from IARC effects, ch. 12.7). The ``[signals]`` keys, their units, ranges, defaults
+and where each acts are the fault catalogue's (:mod:`hydraulic_ftc.config.fault_catalogue`,
+``hftc faults``); this module repeats none of them.
 """
 
 from __future__ import annotations
