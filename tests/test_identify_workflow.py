@@ -35,7 +35,8 @@ def identified(tmp_path_factory):
 
     truth = bench_for(BENCH, TRUTH)
     (d / "truth.toml").write_text(tomli_w.dumps(truth.model_dump(mode="json")))
-    _ok("experiment", "friction", "--out", d / "friction.csv", "--speeds", "100,180")
+    # 3 speeds: with 2 runs per direction F_c and B have no interval (issue 23)
+    _ok("experiment", "friction", "--out", d / "friction.csv", "--speeds", "80,130,180")
     _ok("experiment", "leakage", "--out", d / "leakage.csv", "--positions", "-80,0,80",
         "--hold", "1.5")
     r = _ok("experiment", "step", "--out", d / "step.csv")
@@ -62,15 +63,28 @@ def test_identified_bench_recovers_the_truth_within_tolerances(identified):
     # stated tolerances (docs/identify.md): flow gains 2 %, volumes 5 %, leak 10 %, F_c 15 %
     assert b.test_valve.rated_flow_l_min == pytest.approx(0.88 * 40.0, rel=0.02)
     assert b.load_valve.rated_flow_l_min == pytest.approx(0.88 * 40.0, rel=0.02)
-    assert b.test_cylinder.dead_volume_piston_l == pytest.approx(1.4 * 1.534, rel=0.05)
-    assert b.load_cylinder.dead_volume_rod_l == pytest.approx(1.4 * 1.534, rel=0.05)
+    # dead volumes and beta are fitted together (issue 23): the truth within the stated 95 %
+    # intervals (wider than with beta held, which wrote a beta error into the volumes)
+    print({k: (p["estimate"], p["ci95"]) for k, p in est.items()})
+    for n in ("dead_volume_test", "dead_volume_load"):
+        assert abs(est[n]["estimate"] - 1.4) <= est[n]["ci95"] <= 0.15 * 1.4
+    assert b.test_cylinder.dead_volume_piston_l == pytest.approx(
+        est["dead_volume_test"]["estimate"] * 1.534, rel=1e-9)
     assert b.leakage.internal_area_mm2 == pytest.approx(0.3, rel=0.1)
     assert b.mechanics.coulomb_friction_n == pytest.approx(260.0, rel=0.15)
     assert b.mechanics.viscous_friction_ns_m == pytest.approx(18000.0, rel=0.03)
+    # beta is in the default fit (issue 23: the dead volumes need it); truth 7000 bar,
+    # within its stated 95 % interval
+    beta = est["bulk_modulus_bar"]
+    assert abs(b.fluid.bulk_modulus_bar - 7000.0) <= beta["ci95"]
+    assert len(doc["fit"]["capacitance"]) == 4
+    assert all(c["determined"] for c in doc["fit"]["capacitance"])
+    assert doc["fit"]["covariance"]["method"].startswith("cluster-robust")
     # untouched: what was not identified keeps the base value
-    assert b.fluid.bulk_modulus_bar == BENCH.fluid.bulk_modulus_bar
+    assert b.fluid.air_ratio == BENCH.fluid.air_ratio
     md = (d / "identified.identification.md").read_text()
     assert "F_c,max [N] (+0.75 bar)" in md and "Correlation of the estimates" in md
+    assert "+-0 " not in md and "+-0 |" not in md and "V0/beta_F" in md
 
 
 def test_identified_bench_runs_in_simulate_and_verify(identified, tmp_path):

@@ -103,7 +103,8 @@ def register(app: typer.Typer) -> None:
         fit: Annotated[
             str | None,
             typer.Option(help="comma-separated parameters of the simulation-error fit "
-                              "(default: flow gains, dead volumes, internal leak; "
+                              "(default: flow gains, dead volumes, internal leak, "
+                              "bulk modulus; "
                               "'none' = friction regression only)"),
         ] = None,
         window: Annotated[
@@ -158,18 +159,26 @@ def register(app: typer.Typer) -> None:
         for c in ("parameter", "estimate", "95 % CI", "determined"):
             t.add_column(c, justify="right" if c != "parameter" else "left")
         fr = idn.friction
+        def ci(c):  # never "+-0": 2 significant digits, "none" without an interval
+            return "none" if c is None or c != c or c == float("inf") else f"+-{c:.2g}"
+
         for d in (fr.positive, fr.negative) if fr else ():
             if d.coulomb_n is not None:
+                yes = "yes" if d.determined else "NO"
                 t.add_row(f"F_c {d.direction} [N]", f"{d.coulomb_n:.0f}",
-                          f"+-{d.coulomb_ci95_n or 0:.0f}", "yes")
+                          ci(d.coulomb_ci95_n), yes)
                 t.add_row(f"B {d.direction} [Ns/m]", f"{d.viscous_ns_m:.0f}",
-                          f"+-{d.viscous_ci95_ns_m or 0:.0f}", "yes")
+                          ci(d.viscous_ci95_ns_m), yes)
             else:
-                t.add_row(f"friction {d.direction}", "–", "–", "no")
+                t.add_row(f"friction {d.direction}", "–", "–", "NO")
         if idn.fit is not None:
             for r in idn.fit.table():
                 t.add_row(f"{r['name']} [{r['unit']}]", f"{r['estimate']:.4g}",
-                          f"+-{r['ci95']:.2g}", "yes" if r["determined"] else "NO")
+                          ci(r["ci95"]), "yes" if r["determined"] else "NO")
+            for c in idn.fit.capacitance:
+                t.add_row(f"V0/beta chamber {c['chamber']} [{c['unit']}]",
+                          f"{c['estimate']:.4g}", ci(c["ci95"]),
+                          "yes" if c["determined"] else "NO")
         console.print(t)
         for n in idn.notes:
             console.print(f"  - {escape(n)}")

@@ -149,9 +149,10 @@ def bench_for(base: Bench, values: dict[str, float]) -> Bench:
 
 
 #: how the intervals are computed (reported in the JSON); see :func:`_sandwich`
-COVARIANCE_METHOD = ("cluster-robust sandwich over replay windows (CR1, t quantile with "
-                     "windows - 1 dof): residuals correlated within a window, windows "
-                     "independent")
+COVARIANCE_METHOD = ("cluster-robust over replay windows (linearised delete-one-window "
+                     "jackknife, CR3), t quantile with "
+                     "the parameter's effective number of windows - 1 dof: residuals "
+                     "correlated within a window, windows independent")
 
 
 @dataclass
@@ -376,7 +377,7 @@ def fit(base: Bench, recs: list[Recording], names: list[str], window_s: float | 
     cov, q = _sandwich(J, sol.fun, groups)
     ci_ind = 1.96 * _sd(cov_ind)
     sd = _sd(cov)
-    ci = q * sd
+    ci = np.where(np.isfinite(sd), q * sd, np.inf)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     corr[~np.isfinite(corr)] = np.nan
@@ -448,10 +449,11 @@ CAPACITANCE_TOL = 0.15  # relative 95 % half-width below which it counts as dete
 
 
 def capacitances(base: Bench, names: list[str], est: np.ndarray, cov: np.ndarray,
-                 q: float, misfit: bool = False) -> list[dict]:
+                 q, misfit: bool = False) -> list[dict]:
     """Hydraulic capacitance C_i = V0_i / beta_F of each chamber at mid-stroke [cm3/bar]
     (V0_i of (5.6)-(5.7), the dead volume scaled by the fitted factor) with its 95 %
-    interval (delta method on the fit's covariance). Only for the cylinders whose dead
+    interval (delta method on the fit's covariance, the largest quantile ``q`` of the
+    parameters involved). Only for the cylinders whose dead
     volume, or beta_F, is fitted. With beta_F held the value and interval are reported but
     not as determined: they are conditional on the held beta_F."""
     from hydraulic_ftc.config.derived import chamber_volumes_at_zero
@@ -477,7 +479,8 @@ def capacitances(base: Bench, names: list[str], est: np.ndarray, cov: np.ndarray
             g[ib] = -c / beta
         var = float(g @ cov @ g) if np.all(np.isfinite(cov[np.ix_(g != 0, g != 0)])) \
             else np.inf
-        hw = q * np.sqrt(max(var, 0.0)) if np.isfinite(var) else np.inf
+        qc = float(np.max(np.broadcast_to(q, (len(names),))[g != 0])) if g.any() else np.inf
+        hw = qc * np.sqrt(max(var, 0.0)) if np.isfinite(var) else np.inf
         ok = bool(np.isfinite(hw) and hw <= CAPACITANCE_TOL * c and not misfit)
         reason = None
         if misfit:
@@ -500,16 +503,24 @@ def capacitances(base: Bench, names: list[str], est: np.ndarray, cov: np.ndarray
     return out
 
 
-def _sandwich(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, float]:
-    """Cluster-robust covariance over replay windows and its 95 % quantile.
+def _sandwich(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray,
+                                                                         np.ndarray]:
+    """Cluster-robust covariance over replay windows and the 95 % quantile per parameter.
 
-    cov = (J^T J)^-1 (sum_w J_w^T r_w r_w^T J_w) (J^T J)^-1 * G/(G-1) * (m-1)/(m-k)
-    (CR1), G the number of windows, and the Student t quantile with G - 1 degrees of
-    freedom. Each window is a replay started from the measured state, so the errors that
-    make the residuals correlated (initial-state error, pressure-sensor lag, closed-loop
-    drift, model error) live within a window and are taken as they are, at every lag and
-    across signals; windows are taken as independent. Directions the data do not see get
-    infinite variance (as :func:`_covariance`).
+    The delete-one-window jackknife, linearised at the optimum (CR3):
+    cov = (G-1)/G sum_w (d_w - mean d)(d_w - mean d)^T, d_w = (J^T J - J_w^T J_w)^-1 J_w^T r_w
+    the change of the estimate without window w, G the number of windows (the plain sandwich
+    with J_w^T r_w under-counts the windows that carry most of a parameter's information, whose
+    residuals the fit has pulled in: measured 1.5x too narrow for the test flow gain, which the
+    few valve-step windows determine). Each window is a replay started from the measured state,
+    so the errors that make the residuals correlated (initial-state error, pressure-sensor lag,
+    closed-loop drift, model error) live within a window and are taken as they are, at every lag
+    and across signals; windows are taken as independent. The quantile is Student's t with G* -
+    1 degrees of freedom, G* the effective number of windows of that parameter (Kish: (sum_w
+    c_w)^2 / sum_w c_w^2, c_w the window's share of the parameter's variance from the design,
+    e_j^T B J_w^T J_w B e_j), so a parameter that only a few windows inform (the valve steps)
+    gets the wider quantile of few clusters (Carter, Schnepel and Steigerwald 2017). Directions
+    the data do not see get infinite variance (as :func:`_covariance`).
     """
     from scipy import stats
 
@@ -517,16 +528,39 @@ def _sandwich(J: np.ndarray, r: np.ndarray, groups: np.ndarray) -> tuple[np.ndar
     bread = _covariance(J, 1.0)  # (J^T J)^-1, inf on unseen directions
     G = int(groups.max()) + 1 if groups.size else 0
     if G < 2:
-        return np.full((k, k), np.inf), np.inf
-    score = J * r[:, None]
+        return np.full((k, k), np.inf), np.full(k, np.inf)
     S = np.zeros((G, k))
-    np.add.at(S, groups, score)
-    meat = S.T @ S * (G / (G - 1)) * ((m - 1) / max(m - k, 1))
+    np.add.at(S, groups, J * r[:, None])
+    H = np.zeros((G, k, k))
+    np.add.at(H, groups, J[:, :, None] * J[:, None, :])
     fin = np.isfinite(np.diag(bread))
     cov = np.full((k, k), np.inf)
     b = bread[np.ix_(fin, fin)]
-    cov[np.ix_(fin, fin)] = b @ meat[np.ix_(fin, fin)] @ b
-    return cov, float(stats.t.ppf(0.975, G - 1))
+    q = np.full(k, np.inf)
+    if fin.any():
+        Hf = H[:, fin][:, :, fin]
+        A = Hf.sum(0)
+        dsc = np.sqrt(np.diag(A))
+        dsc[dsc == 0] = 1.0
+        # delete-one-window jackknife, linearised: theta_(-w) - theta = -(A - H_w)^-1 s_w
+        # (CR3); a window whose removal leaves a direction unseen makes it infinite
+        d = np.empty((G, int(fin.sum())))
+        for w in range(G):
+            Aw = (A - Hf[w]) / np.outer(dsc, dsc)
+            try:
+                if np.linalg.cond(Aw) > 1e12:
+                    raise np.linalg.LinAlgError
+                d[w] = np.linalg.solve(Aw, S[w, fin] / dsc) / dsc
+            except np.linalg.LinAlgError:
+                d[w] = np.inf
+        if np.all(np.isfinite(d)):
+            dc = d - d.mean(0)
+            cov[np.ix_(fin, fin)] = (G - 1) / G * dc.T @ dc
+        BJ = np.einsum("ij,gjl,lm->gim", b, Hf, b)
+        c = np.einsum("gii->gi", BJ)  # window shares of each parameter's variance
+        g_eff = c.sum(0) ** 2 / np.maximum((c**2).sum(0), 1e-300)
+        q[fin] = stats.t.ppf(0.975, np.maximum(g_eff - 1.0, 1.0))
+    return cov, q
 
 
 def _covariance(J: np.ndarray, s2: float) -> np.ndarray:

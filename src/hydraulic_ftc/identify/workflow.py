@@ -15,9 +15,12 @@ from hydraulic_ftc.identify.friction import FrictionResult, identify_friction
 from hydraulic_ftc.identify.recording import REPLAY_SIGNALS, Recording
 from hydraulic_ftc.identify.replay import COMPARED, check_window, mechanical_replay, replay
 
-#: the default simulation-error fit: what valve steps and holds excite on this bench
+#: the default simulation-error fit: what valve steps and holds excite on this bench.
+#: bulk_modulus_bar is in it (issue 23): dead volumes and beta enter as V/beta, and a dead
+#: volume fitted with beta held absorbs beta's error (:data:`fit.HELD_BIAS` refuses it);
+#: the experiments' strokes at different positions separate them
 DEFAULT_FIT = ("flow_gain_test", "flow_gain_test_neg", "flow_gain_load", "dead_volume_test",
-               "dead_volume_load", "leak_internal_mm2")
+               "dead_volume_load", "leak_internal_mm2", "bulk_modulus_bar")
 
 
 # --- verification (thesis 11.1) -------------------------------------------------------------
@@ -139,8 +142,9 @@ def identify(recs: list[Recording], base: Bench | None = None,
         work = ft.bench_for(base, fr.combined())
         notes.append("friction from constant-velocity runs (C.1): direction means written")
     else:
-        notes.append("friction not determined (no constant-velocity runs in both directions); "
-                     "bench values kept")
+        why = "; ".join(f"{d.direction}: {d.note}" for d in (fr.positive, fr.negative)
+                        if not d.determined)
+        notes.append(f"friction not determined ({why}); bench values kept")
     names = [n for n in names if not (fr.determined and n in ("viscous_friction_ns_m",
                                                                 "coulomb_friction_n"))]
     replayable = [r for r in recs if r.has(*REPLAY_SIGNALS)]
@@ -150,10 +154,20 @@ def identify(recs: list[Recording], base: Bench | None = None,
                         max_nfev=max_nfev, max_misfit=max_misfit)
         if result.misfit:
             notes.append(result.message)
-        for n, ok, ci in zip(result.names, result.determined, result.ci95, strict=True):
+        for n, ok, why in zip(result.names, result.determined, result.reasons,
+                              strict=True):
             if not ok and not result.misfit:
-                notes.append(f"{n}: not determined by these recordings (95 % CI +-{ci:.3g}); "
-                             "bench value kept")
+                notes.append(f"{n}: not determined ({why}); bench value kept")
+        held = [n for n in result.names if n in ft.HELD_BIAS
+                and not any(h in result.names for h in ft.HELD_BIAS[n])]
+        if held and not result.misfit:
+            notes.append("bulk_modulus_bar held: the other estimates are conditional on it "
+                         "(a beta error also moves them, e.g. the internal leak by about 1 "
+                         "sigma, bench/identify_coverage.py)")
+        for c in result.capacitance:
+            if not c["determined"] and not result.misfit:
+                notes.append(f"capacitance V0/beta of chamber {c['chamber']}: "
+                             f"{c['estimate']:.4g} {c['unit']}, not determined ({c['reason']})")
         for a, b, r in result.correlated_pairs():
             notes.append(f"{a} and {b} are correlated (rho = {r:+.2f}): the data determine "
                          "mainly their combination")
@@ -245,7 +259,8 @@ def identification_md(idn: Identification, sources: list[str]) -> str:
             c = getattr(d, ci)
             if v is None:
                 return "not determined"
-            return f"{v:.0f}" + (f" +- {c:.0f}" if c is not None else "")
+            return f"{v:.0f}" + (f" +- {c:.2g}" if c is not None else
+                                 " (no interval: not determined)")
 
         p, n = fr.positive, fr.negative
         L.append(f"| runs | {p.n_runs} | {n.n_runs} |")
@@ -274,11 +289,24 @@ def identification_md(idn: Identification, sources: list[str]) -> str:
               f"{f.n_residuals} residuals ({', '.join(f.signals)}, each / its sensor sigma), "
               f"{f.nfev} evaluations, RMS scaled residual {f.rms_scaled_residual:.3f} "
               f"(1 = sensor noise only), cost {f.cost_start:.4g} -> {f.cost:.4g}.", "",
-              "| parameter | unit | start | estimate | 95 % CI | determined |",
-              "|---|---|---:|---:|---:|---|"]
+              f"Intervals: {f.covariance_method}; {f.n_windows} windows. \"if independent\": "
+              "the interval if the residuals were independent (for comparison).", "",
+              "| parameter | unit | start | estimate | 95 % CI | if independent | determined |",
+              "|---|---|---:|---:|---:|---:|---|"]
         for r in f.table():
             L.append(f"| {r['name']} | {r['unit']} | {r['start']:.4g} | {r['estimate']:.4g} | "
-                     f"+-{r['ci95']:.2g} | {'yes' if r['determined'] else 'NO'} |")
+                     f"{_ci(r['ci95'])} | {_ci(r['ci95_if_independent'])} | "
+                     f"{'yes' if r['determined'] else 'NO: ' + str(r['reason'])} |")
+        if f.capacitance:
+            L += ["", "Chamber hydraulic capacitance V0/beta_F at mid-stroke (dead volume and "
+                  "beta enter the pressure dynamics only as V/beta; this is what the data "
+                  "determine):", "",
+                  "| chamber | volume V0 [L] | V0/beta_F [cm3/bar] | 95 % CI | beta_F | "
+                  "determined |", "|---|---:|---:|---:|---|---|"]
+            for c in f.capacitance:
+                L.append(f"| {c['chamber']} | {c['volume_l']:.4g} | {c['estimate']:.4g} | "
+                         f"{_ci(c['ci95'])} | {c['beta']} | "
+                         f"{'yes' if c['determined'] else 'NO: ' + str(c['reason'])} |")
         L += ["", "Correlation of the estimates:", "",
               "| | " + " | ".join(f.names) + " |", "|---|" + "---:|" * len(f.names)]
         for i, n in enumerate(f.names):
@@ -293,6 +321,11 @@ def identification_md(idn: Identification, sources: list[str]) -> str:
 
 
 # --- small file helpers ---------------------------------------------------------------------
+
+def _ci(c) -> str:
+    """A 95 % half-width for a table: never "+-0" (2 significant digits), "none" if absent."""
+    return "none" if c is None or not np.isfinite(c) else f"+-{c:.2g}"
+
 
 def _drop_none(d):
     if isinstance(d, dict):
