@@ -55,7 +55,8 @@ def identified(tmp_path_factory):
 
 
 def test_identified_bench_recovers_the_truth_within_tolerances(identified):
-    d, _ = identified
+    d, out = identified
+    assert "+-0 " not in out and "V0/beta" in out  # issue 23: never "+-0"
     b = load_bench(d / "identified.toml")  # loads as any bench file
     doc = json.loads((d / "identified.identification.json").read_text())
     est = {p["name"]: p for p in doc["fit"]["parameters"]}
