@@ -11,6 +11,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m hydraulic_ftc.warmup  # compile the kernels once, not in the first run
 	touch $(STAMP)
 
 run: $(STAMP)
