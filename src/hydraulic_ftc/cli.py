@@ -15,6 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
+from hydraulic_ftc.config.units import BAR
 from hydraulic_ftc.errors import HftcError, HftcWarning
 
 # help texts are plain text: units in brackets ("[s]", "[mm]") are not Rich markup
@@ -299,7 +300,7 @@ def _read_supply_csv(path: Path):
         if not (math.isfinite(tv) and math.isfinite(pv)):
             raise ConfigError(f"{path}: row {i}: NaN or infinity in 't' or 'ps_bar'")
         t.append(tv)
-        ps.append(pv * 1e5)
+        ps.append(pv * BAR)
     if not t:
         raise ConfigError(f"{path}: no data rows below the header")
     return (np.array(t), np.array(ps))
@@ -583,9 +584,9 @@ def show_bench(
         "natural_frequency_coupled_rad_s_at_25mm": round(
             natural_frequency(b, 0.025, include_load=True), 1
         ),
-        "max_force_test_kN_extend_retract": [round(1e-3 * a * b.supply.supply_pressure_bar * 1e5, 2)
+        "max_force_test_kN_extend_retract": [round(1e-3 * a * b.supply.supply_pressure_bar * BAR, 2)
                                              for a in (a1, a2)],
-        "max_force_load_kN": [round(1e-3 * a * b.supply.supply_pressure_bar * 1e5, 2)
+        "max_force_load_kN": [round(1e-3 * a * b.supply.supply_pressure_bar * BAR, 2)
                               for a in (a3, a4)],
     }
     console.print_json(json.dumps(info))

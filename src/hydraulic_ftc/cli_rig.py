@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
+from hydraulic_ftc.config.units import MM
 from hydraulic_ftc.errors import ConfigError, HftcError
 from hydraulic_ftc.rig.options import check_number, check_port, check_seed
 
@@ -447,7 +448,7 @@ def virtual_bench(
             print(f"virtual bench on udp://{host}:{port}, measurements to {peer}, "
                   f"{json.dumps(srv.realtime)}", flush=True)
 
-        srv = serve_bench(bench, host, port, peer_hp, seed, noise, x0_mm * 1e-3,
+        srv = serve_bench(bench, host, port, peer_hp, seed, noise, x0_mm * MM,
                           watchdog_periods, cpu, fifo_priority, spin_us, ready=ready)
     except HftcError as e:
         _fail(str(e))

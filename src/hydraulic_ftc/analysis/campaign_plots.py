@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hydraulic_ftc.config.units import PER_BAR, PER_L_MIN  # noqa: E402
+
 # display scale and unit per parameter
 _DISPLAY = (
     ("theta1: M_eq", 1.0, "kg"),
@@ -17,8 +19,8 @@ _DISPLAY = (
     ("theta3: F_c", 1.0, "N"),
     ("theta4: D1n", 1.0, "N"),
     ("theta5 -> beta", None, "bar"),
-    ("theta6: D21n", 6e4, "L/min"),
-    ("theta7: D22n", 6e4, "L/min"),
+    ("theta6: D21n", PER_L_MIN, "L/min"),
+    ("theta7: D22n", PER_L_MIN, "L/min"),
 )
 
 
@@ -34,7 +36,8 @@ def plot_estimates(r: dict, path: Path) -> Path:
         tru = s[f"theta{i + 1}_true"]
         mean = s[f"theta{i + 1}_true_mean"]
         if scale is None:  # show the bulk modulus 1/theta5 in bar
-            est, tru, mean = 1e-5 / est, 1e-5 / np.maximum(tru, 1e-30), 1e-5 / mean
+            est, tru, mean = (PER_BAR / est, PER_BAR / np.maximum(tru, 1e-30),
+                              PER_BAR / mean)
         else:
             est, tru, mean = est * scale, tru * scale, mean * scale
         if i >= 4:

@@ -57,9 +57,6 @@ from hydraulic_ftc.errors import ConfigError, SimulationError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import derivative, load_force, test_force
 
-BAR = 1e5
-MM = 1e-3
-
 MODELS = ("test", "load", "coupled")
 COULOMB_OPTIONS = ("model", "ignore")
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hydraulic_ftc.config.units import PER_BAR
+
 
 def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
@@ -29,6 +31,6 @@ def tracking_summary(data: dict[str, np.ndarray], skip_s: float = 0.0) -> dict[s
         "max_abs_valve_command_load": float(np.max(np.abs(data["u_l"][m]))),
     }
     for c in ("p1", "p2", "p3", "p4"):
-        out[f"min_{c}_bar"] = 1e-5 * float(np.min(data[c][m]))
-        out[f"max_{c}_bar"] = 1e-5 * float(np.max(data[c][m]))
+        out[f"min_{c}_bar"] = PER_BAR * float(np.min(data[c][m]))
+        out[f"max_{c}_bar"] = PER_BAR * float(np.max(data[c][m]))
     return out

@@ -10,6 +10,8 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from hydraulic_ftc.config.units import PER_BAR  # noqa: E402
+
 PLOT_BUCKETS = 2000  # a 1100-pixel-wide figure: two points per pixel column are enough
 
 
@@ -52,8 +54,8 @@ def plot_run(data: dict, path: str | Path, title: str = "") -> Path:
     ax[1].legend(loc="best")
     labels = (("p1", "p1 test A"), ("p2", "p2 test B"), ("p3", "p3 load A"), ("p4", "p4 load B"))
     for c, lab in labels:
-        line(ax[2], 1e-5 * data[c], lw=1, label=lab)
-    line(ax[2], 1e-5 * data["ps"], "k:", lw=1, label="supply")
+        line(ax[2], PER_BAR * data[c], lw=1, label=lab)
+    line(ax[2], PER_BAR * data["ps"], "k:", lw=1, label="supply")
     ax[2].set_ylabel("pressure [bar]")
     ax[2].legend(loc="best", ncol=5, fontsize=8)
     line(ax[3], data["u_t"], lw=1, label="test valve")

@@ -1,7 +1,8 @@
 """Quantities derived from the bench configuration, in SI.
 
-This is the single place where engineering units (bar, L/min, mm) become SI. Areas,
-volumes and gains are computed here from the typed bench, never stored as defaults.
+This is where the bench's engineering units (bar, L/min, mm) become SI, with the factors of
+:mod:`hydraulic_ftc.config.units`. Areas, volumes and gains are computed here from the typed
+bench, never stored as defaults.
 """
 
 from __future__ import annotations
@@ -12,14 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hydraulic_ftc.config.bench import Bench, Cylinder, Valve
+from hydraulic_ftc.config.units import BAR, L_MIN, LITRE, MM, MS
 from hydraulic_ftc.physics import indices as ix
 
-BAR = 1e5  # Pa
 # the integrator treats F_c (tanh(v/k_c) - tanh(v/(10 k_c))) implicitly (physics.rig)
 COULOMB_SPLIT_FACTOR = 10.0
-L_MIN = 1e-3 / 60.0  # m3/s
-MM = 1e-3  # m
-LITRE = 1e-3  # m3
 
 
 def areas(cyl: Cylinder) -> tuple[float, float]:
@@ -160,7 +158,7 @@ def sensor_params(bench: Bench) -> SensorParams:
     return SensorParams(
         dt=dt,
         sigma=sigma,
-        pressure_tau=pressure_time_constant(s.pressure_rise_time_ms * 1e-3),
+        pressure_tau=pressure_time_constant(s.pressure_rise_time_ms * MS),
         delay_samples=s.control_delay_samples,
         velocity_from_position=s.velocity_from_position,
         velocity_sensor=s.velocity_sensor,

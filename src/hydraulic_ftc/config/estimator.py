@@ -21,6 +21,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from hydraulic_ftc.config.bench import STRICT
 from hydraulic_ftc.config.loader import DATA_DIR, load_model
+from hydraulic_ftc.config.units import MM
 
 PRESETS_DIR = DATA_DIR / "presets"
 DEFAULT_ESTIMATOR = PRESETS_DIR / "estimator_table_8_3.toml"
@@ -223,13 +224,13 @@ class EstimatorSettings(_Strict):
     @property
     def velocity_gate_m_s(self) -> float:
         """The velocity gate in SI [m/s]."""
-        return self.velocity_gate_mm_s * 1e-3
+        return self.velocity_gate_mm_s * MM
 
     @property
     def flow_velocity_gate_m_s(self) -> float:
         """The gate of estimators 2 and 3 in SI [m/s]; -1.0 = those of estimator 1."""
         g = self.flow_velocity_gate_mm_s
-        return -1.0 if g is None else g * 1e-3
+        return -1.0 if g is None else g * MM
 
     def arrays(self) -> tuple[RlsArrays, RlsArrays, RlsArrays]:
         """SI arrays of estimators 1, 2, 3 (index i - 1 for estimator i)."""

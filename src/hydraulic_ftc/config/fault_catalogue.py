@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+from hydraulic_ftc.config.units import BAR, MM2
+
 # where a fault acts
 PLANT = "plant"  # a physical change of the plant model (the schedule column)
 LOAD = "load"  # emulated by the load cylinder's force controller (app. B); on the plant
@@ -46,8 +48,8 @@ THETA_LABELS = ("θ1 mass M", "θ2 viscous B", "θ3 Coulomb F_c", "θ4 force dis
 @dataclass(frozen=True)
 class FaultClass:
     """One fault class. Values are in ``unit``; ``value * si_factor`` is the SI value the
-    schedule column ``column`` holds (the factors are literals: ``1e-6``, not ``MM**2``, so
-    that the schedules stay bit for bit what they were)."""
+    schedule column ``column`` holds (the factors are :mod:`config.units`' literals: ``MM2 = 1e-6``,
+    not ``MM**2``, so that the schedules stay bit for bit what they were)."""
 
     name: str  # catalogue name (the diagnosis's alarms, issue 22, use it)
     signal: str  # scenario ``[signals]`` key
@@ -117,25 +119,25 @@ CATALOGUE: tuple[FaultClass, ...] = (
                     "effective bulk modulus"),
     FaultClass(
         name="internal_leakage", signal="internal_leak_mm2", bench_field="internal_leak_mm2",
-        unit="mm2", si_factor=1e-6, lo=0.0, hi=100.0, where=PLANT, column="a_leak_int",
+        unit="mm2", si_factor=MM2, lo=0.0, hi=100.0, where=PLANT, column="a_leak_int",
         emulated_column=None, thetas=(6, 7), default=0.0,
         label="internal leakage (chamber 1 -> 2)",
         description="orifice area across the piston, A_LeakInt of (5.9)"),
     FaultClass(
         name="external_leakage_1", signal="external_leak_1_mm2",
-        bench_field="external_leak_1_mm2", unit="mm2", si_factor=1e-6, lo=0.0, hi=100.0,
+        bench_field="external_leak_1_mm2", unit="mm2", si_factor=MM2, lo=0.0, hi=100.0,
         where=PLANT, column="a_leak_ext1", emulated_column=None, thetas=(6,), default=0.0,
         label="external leakage, chamber 1",
         description="orifice area from chamber 1 to tank, A_LeakExt1 of (5.10)"),
     FaultClass(
         name="external_leakage_2", signal="external_leak_2_mm2",
-        bench_field="external_leak_2_mm2", unit="mm2", si_factor=1e-6, lo=0.0, hi=100.0,
+        bench_field="external_leak_2_mm2", unit="mm2", si_factor=MM2, lo=0.0, hi=100.0,
         where=PLANT, column="a_leak_ext2", emulated_column=None, thetas=(7,), default=0.0,
         label="external leakage, chamber 2",
         description="orifice area from chamber 2 to tank, A_LeakExt2 of (5.11)"),
     FaultClass(
         name="supply_pressure", signal="supply_pressure_bar",
-        bench_field="supply_pressure_bar", unit="bar", si_factor=1e5, lo=0.0, hi=400.0,
+        bench_field="supply_pressure_bar", unit="bar", si_factor=BAR, lo=0.0, hi=400.0,
         where=PLANT, column="ps", emulated_column=None, thetas=(), default=None,
         label="supply pressure",
         description="gauge supply pressure; down to the tank pressure is a lost pump (never "

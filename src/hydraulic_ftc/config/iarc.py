@@ -15,10 +15,9 @@ from pydantic import BaseModel, Field, model_validator
 
 from hydraulic_ftc.config.bench import STRICT, StrictFloat
 from hydraulic_ftc.config.loader import DATA_DIR, is_path, load_model
+from hydraulic_ftc.config.units import BAR, L_MIN
 
 PRESET_DIR = DATA_DIR / "presets"
-BAR = 1e5
-L_MIN = 1e-3 / 60.0
 
 THETA_NAMES = ("mass", "viscous", "coulomb", "d1n", "theta5", "d21n", "d22n")
 THETA_UNITS = ("kg", "Ns/m", "N", "N", "1/Pa", "m3/s", "m3/s")

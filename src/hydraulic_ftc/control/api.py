@@ -32,6 +32,7 @@ import numpy as np
 
 from hydraulic_ftc.config import Bench, load_bench
 from hydraulic_ftc.config.derived import plant_params, sensor_params
+from hydraulic_ftc.config.units import MM, MS
 from hydraulic_ftc.control import baseline as bl
 from hydraulic_ftc.control import force
 from hydraulic_ftc.control import iarc_controller as ic
@@ -235,7 +236,7 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: 
     cp[ic.P_LOAD_B:ic.P_LOAD_B + ic.N_LOAD] = b
     cp[ic.P_LOAD_A:ic.P_LOAD_A + ic.N_LOAD] = a
     cp[ic.P_KFF] = k_ff
-    cp[ic.P_KC_REF] = bench.mechanics.coulomb_velocity_mm_s * 1e-3
+    cp[ic.P_KC_REF] = bench.mechanics.coulomb_velocity_mm_s * MM
     cp[ic.P_A3] = p[ix.A3]
     cp[ic.P_A4] = p[ix.A4]
     cp[ic.P_EST_ON] = 1.0 if opt.estimate else 0.0
@@ -243,7 +244,7 @@ def iarc_arrays(bench: Bench, p: np.ndarray, dt: float, opt: IarcOptions, k_ff: 
     theta0 = opt.initial.si() if opt.initial is not None else None
     from hydraulic_ftc.config.derived import pressure_time_constant
 
-    tau_p = pressure_time_constant(bench.sensors.pressure_rise_time_ms * 1e-3)
+    tau_p = pressure_time_constant(bench.sensors.pressure_rise_time_ms * MS)
     cp[ic.P_EST:ic.P_EST + est.N_EP] = est.params(opt.estimator, lo, hi, dt, tau_p)
     cs = ic.STATE.zeros()
     if theta0 is None:

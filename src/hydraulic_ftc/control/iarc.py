@@ -23,7 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
-from hydraulic_ftc.config.iarc import L_MIN, IarcSettings
+from hydraulic_ftc.config.iarc import IarcSettings
+from hydraulic_ftc.config.units import BAR, L_MIN, MM
 from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import reg_sqrt, valve_leakage
@@ -120,13 +121,13 @@ def law_params(settings: IarcSettings, p: np.ndarray) -> np.ndarray:
     cp[IP_EPS3] = g.eps3
     cp[IP_H2] = h2
     cp[IP_H3] = h3
-    cp[IP_KC] = settings.coulomb_velocity_mm_s * 1e-3
+    cp[IP_KC] = settings.coulomb_velocity_mm_s * MM
     cp[IP_A1] = p[ix.A1]
     cp[IP_A2] = p[ix.A2]
     cp[IP_V01] = p[ix.V01]
     cp[IP_V02] = p[ix.V02]
     cp[IP_KQ] = p[ix.KQ_T]
-    cp[IP_DP_MIN] = settings.pressure_drop_min_bar * 1e5
+    cp[IP_DP_MIN] = settings.pressure_drop_min_bar * BAR
     cp[IP_DP_TR] = p[ix.DP_TR]
     cp[IP_ACC_MODEL] = 1.0 if settings.acceleration_estimate == "model" else 0.0
     cp[IP_KLEAK] = p[ix.KLEAK_T] if settings.valve_leakage_model else 0.0

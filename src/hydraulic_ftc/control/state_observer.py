@@ -46,6 +46,7 @@ import math
 import numpy as np
 from numba import njit
 
+from hydraulic_ftc.config.units import BAR, MM
 from hydraulic_ftc.control.iarc import IP_A1, IP_A2
 from hydraulic_ftc.control.layout import Field, Layout
 from hydraulic_ftc.physics import indices as ix
@@ -168,12 +169,12 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
     sens = bench.sensors
     a1, a2 = areas(bench.test_cylinder)
     visc = s.viscous_ns_m if s.viscous_ns_m is not None else max(float(theta0[1]), 0.0)
-    sp = sens.test_pressure_sigma_bar * 1e5
-    sl = sens.load_pressure_sigma_bar * 1e5 if s.load_force_input else 0.0
+    sp = sens.test_pressure_sigma_bar * BAR
+    sl = sens.load_pressure_sigma_bar * BAR if s.load_force_input else 0.0
     a3, a4 = areas(bench.load_cylinder)
     f_sig = s.force_sigma_n if s.force_sigma_n is not None else max(
         math.sqrt((sp * a1) ** 2 + (sp * a2) ** 2 + (sl * a3) ** 2 + (sl * a4) ** 2), 1.0)
-    x_sig = 1e-3 * (s.position_sigma_mm if s.position_sigma_mm is not None else max(
+    x_sig = MM * (s.position_sigma_mm if s.position_sigma_mm is not None else max(
         sens.position_sigma_mm, 1e-3))
     grid = mass_grid(*mass_range)
     op = PARAMS.zeros()
@@ -199,7 +200,7 @@ def params(settings, bench, theta0: np.ndarray, dt: float,
     op[O_DETECT] = 1.0 if (s.detect_failure and not sens.velocity_from_position) else 0.0
     op[O_XEST] = 1.0 if s.position_from_estimate else 0.0
     op[O_LOADF] = 1.0 if s.load_force_input else 0.0
-    op[O_THR] = s.moving_threshold_mm_s * 1e-3
+    op[O_THR] = s.moving_threshold_mm_s * MM
     op[O_NSUS] = s.suspect_samples
     op[O_DT] = dt
     tau = 1.0 / (2.0 * math.pi * s.estimator_velocity_filter_hz)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hydraulic_ftc.config.units import MS
 from hydraulic_ftc.control.force import (  # noqa: F401  (re-exported)
     AAU_REDESIGN,
     AAU_REDESIGN_MS25,
@@ -275,7 +276,7 @@ def bench_sampling(bench, method: str = "tustin") -> Sampling:
 
     s = bench.sensors
     return Sampling(dt=1.0 / s.sample_rate_hz, delay_samples=s.control_delay_samples,
-                    sensor_tau=pressure_time_constant(s.pressure_rise_time_ms * 1e-3),
+                    sensor_tau=pressure_time_constant(s.pressure_rise_time_ms * MS),
                     method=method)
 
 
@@ -435,7 +436,8 @@ class DesignSpec:
 
 def force_noise_sigma(bench) -> float:
     """sigma of the measured load force p3 A3 - p4 A4 [N] from the load-pressure noise."""
-    from hydraulic_ftc.config.derived import BAR, areas
+    from hydraulic_ftc.config.derived import areas
+    from hydraulic_ftc.config.units import BAR
 
     a3, a4 = areas(bench.load_cylinder)
     return bench.sensors.load_pressure_sigma_bar * BAR * math.hypot(a3, a4)

@@ -16,11 +16,11 @@ from scipy import optimize
 
 from hydraulic_ftc.config import Bench, bench_travel, plant_params
 from hydraulic_ftc.config.derived import constant_schedule_row
+from hydraulic_ftc.config.units import BAR
 from hydraulic_ftc.errors import ConfigError, SimulationError
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.physics.rig import derivative, friction_force, load_force, test_force
 
-BAR = 1e5
 MODELS = ("test", "load", "coupled")
 
 

@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-L_MIN = 6e4  # m3/s -> L/min
+from hydraulic_ftc.config.units import PER_L_MIN as L_MIN  # noqa: E402  (m3/s -> L/min)
 
 
 def _cylinder(v, pa: str, pb: str, qa: str, qb: str, u: str, title: str, path: Path) -> Path:

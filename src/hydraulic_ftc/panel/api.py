@@ -72,6 +72,7 @@ from starlette.middleware import Middleware
 from starlette.middleware.base import BaseHTTPMiddleware
 
 from hydraulic_ftc.config import fault_catalogue
+from hydraulic_ftc.config.units import PER_BAR, PER_L_MIN
 from hydraulic_ftc.errors import ConfigError, HftcError
 
 STATIC_DIR = Path(__file__).with_name("static")
@@ -823,10 +824,10 @@ def run_figure(d: Path, ctx: PanelContext, max_points: int = 4000) -> str:
     fig.add_scatter(x=t, y=data["x_ref"][s] * 1e3, name="x_ref", row=1, col=1)
     fig.add_scatter(x=t, y=err[s] * 1e3, name="x - x_ref", row=2, col=1)
     for c in ("p1", "p2", "p3", "p4"):
-        fig.add_scatter(x=t, y=data[f"{c}_meas"][s] * 1e-5, name=c, row=3, col=1)
+        fig.add_scatter(x=t, y=data[f"{c}_meas"][s] * PER_BAR, name=c, row=3, col=1)
     fig.add_scatter(x=t, y=data["u_t_v"][s], name="u_t", row=4, col=1)
     fig.add_scatter(x=t, y=data["u_l_v"][s], name="u_l", row=4, col=1)
-    lmin = 6e4
+    lmin = PER_L_MIN
     fig.add_scatter(x=t, y=data["theta6_hat"][s] * lmin, name="theta6_hat", row=5, col=1)
     fig.add_scatter(x=t, y=data["theta7_hat"][s] * lmin, name="theta7_hat", row=5, col=1)
     ev_path = d / FILES["events"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hydraulic_ftc.config.units import BAR, MM
 from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.physics import indices as ix
 
@@ -104,9 +105,9 @@ def supervisor_settings(bench, limits, frozen: bool = True) -> sv.SupervisorSett
         safe_command=(0.0, 0.0),
         sensor_min=tuple(float(v) for v in np.minimum(a, b)),
         sensor_max=tuple(float(v) for v in np.maximum(a, b)),
-        stroke_min_m=1e-3 * limits.soft_stroke_mm[0],
-        stroke_max_m=1e-3 * limits.soft_stroke_mm[1],
-        pressure_max_pa=limits.pressure_limit_bar * 1e5,
+        stroke_min_m=MM * limits.soft_stroke_mm[0],
+        stroke_max_m=MM * limits.soft_stroke_mm[1],
+        pressure_max_pa=limits.pressure_limit_bar * BAR,
         frozen_samples=int(limits.frozen_samples) if frozen else 0,
         frozen_channels=tuple(limits.frozen_channels),
         delay_samples=0,

@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 from hydraulic_ftc import trajectories as tr
+from hydraulic_ftc.config.units import BAR, MM, PER_BAR
 from hydraulic_ftc.control import supervisor as sv
 from hydraulic_ftc.errors import ConfigError, HftcError
 from hydraulic_ftc.physics import indices as ix
@@ -234,10 +235,10 @@ def loop_params(bench, settings: RigSettings) -> np.ndarray:
     rp[ck.RP_LATE_MAX] = lim.late_window_max
     rp[ck.RP_LATE_TRIP_NS] = lim.late_trip_ms * 1e6
     rp[ck.RP_LOST_NS] = lim.lost_periods_max * dt * 1e9
-    rp[ck.RP_START_TOL] = lim.start_tolerance_mm * 1e-3
+    rp[ck.RP_START_TOL] = lim.start_tolerance_mm * MM
     rp[ck.RP_HOLD_N] = max(1, round(ss.stop_hold_s / dt))
     rp[ck.RP_SAFE_T], rp[ck.RP_SAFE_L] = ss.safe_command_v
-    rp[ck.RP_MIN_PS] = lim.min_supply_bar * 1e5
+    rp[ck.RP_MIN_PS] = lim.min_supply_bar * BAR
     rp[ck.RP_PAUSE_S] = settings.disturbance.estimator_pause_s
     rp[ck.RP_GAP_N] = settings.disturbance.gap_periods
     gain, offset, _, _, oscale, ooff = io_vectors(bench)
@@ -555,7 +556,7 @@ class RigLoop:
         if not np.all(np.isfinite(y[checked])):
             raise ConfigError("a measurement is not finite")
         if y[ix.Y_PS] < self.rp[ck.RP_MIN_PS]:
-            raise ConfigError(f"supply pressure {y[ix.Y_PS] * 1e-5:.1f} bar is below "
+            raise ConfigError(f"supply pressure {y[ix.Y_PS] * PER_BAR:.1f} bar is below "
                               f"limits.min_supply_bar")
 
     def _cmd_arm(self) -> dict:
@@ -657,7 +658,7 @@ class RigLoop:
         x0 = float(c.ref[0, 0])
         dist = x0 - x_now
         # a septic move of length d over T peaks at 35/16 d / T
-        t_move = max(ss.approach_min_s, 35.0 / 16.0 * abs(dist) / (ss.approach_speed_mm_s * 1e-3))
+        t_move = max(ss.approach_min_s, 35.0 / 16.0 * abs(dist) / (ss.approach_speed_mm_s * MM))
         n_app = int(round((t_move + ss.dwell_s) / self.dt))
         t = np.arange(n_app) * self.dt
         sig = tr._move(t, 0.0, t_move, dist)

@@ -3,7 +3,6 @@
 from hydraulic_ftc.physics import indices as ix
 
 # (name, unit in the stored file, SI->file factor, description)
-_BAR = 1e-5
 COLUMN_SPEC = (
     [("t", "s", 1.0, "time")]
     + [
