@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hydraulic_ftc.cli_common import err_console, fail
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
 from hydraulic_ftc.config.units import BAR
 from hydraulic_ftc.errors import HftcError, HftcWarning
@@ -26,7 +27,6 @@ app = typer.Typer(
     help="hydraulic_ftc: simulate and control the AAU hydraulic test bench.",
 )
 console = Console()
-err_console = Console(stderr=True)
 _show_warning = warnings.showwarning
 
 
@@ -69,11 +69,6 @@ def check_plant_bench(plant_bench, scenarios) -> None:
             raise ConfigError(f"--plant-bench conflicts with scenario {sc.name!r}, whose "
                               "mismatch section derives the plant from the controller's "
                               "bench; use one or the other")
-
-
-def _fail(msg: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {escape(str(msg))}")
-    raise typer.Exit(code)
 
 
 def _interrupted(e, note: str = "") -> None:
@@ -177,7 +172,7 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
             trajectory, scenario, gains, estimator, ranges, bench, plant_bench, valves, supply,
         )).acquire()
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     try:
         b = load_bench(bench)
@@ -236,7 +231,7 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
             res.meta["wall_time_s"] = wall
             files = res.save(out, plot=plot, folder=folder)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     finally:  # also on an interrupt: lock and temporary folder go
         folder.release()
@@ -446,7 +441,7 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
         folder = OutputFolder(out, "campaign", inputs=input_files(  # checked before the runs
             gains, estimator, ranges, plant_bench)).acquire()
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     if compare:
         _compare(opt, out, folder)
@@ -469,7 +464,7 @@ def _campaign(out, gains, estimator, ranges, load_mode, scenarios, trajectories,
         wall = time.perf_counter() - t0
         files = write_report(results, opt, out, wall, folder=folder)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     finally:
         folder.release()
@@ -526,7 +521,7 @@ def _run_with_progress(label: str, total, run, key: str, write, folder) -> None:
         wall = time.perf_counter() - t0
         n, files = write(result, wall)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     finally:
         folder.release()
@@ -570,7 +565,7 @@ def show_bench(
     try:
         b = load_bench(bench)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     a1, a2 = areas(b.test_cylinder)
     a3, a4 = areas(b.load_cylinder)

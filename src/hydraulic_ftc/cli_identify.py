@@ -14,15 +14,11 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.errors import HftcError
 
 console = Console()
 err = Console(stderr=True)
-
-
-def _fail(e: Exception) -> None:
-    err.print(f"[bold red]error:[/] {escape(str(e))}")
-    raise typer.Exit(2)
 
 
 def _floats(text: str, what: str) -> list[float]:
@@ -76,7 +72,7 @@ def register(app: typer.Typer) -> None:
                 v = verify(b, rec, window)
                 files = write_verification(v, out, folder=folder)
         except HftcError as e:
-            _fail(e)
+            fail(e)
             return
         finally:
             if folder is not None:
@@ -150,7 +146,7 @@ def register(app: typer.Typer) -> None:
                 files = write_identification(idn, out, [str(r) for r in recordings],
                                             folder=folder)
         except HftcError as e:
-            _fail(e)
+            fail(e)
             return
         finally:
             if folder is not None:
@@ -233,7 +229,7 @@ def register(app: typer.Typer) -> None:
                        f"--trajectory constant --duration {dur:g}")
             folder.commit()
         except HftcError as e:
-            _fail(e)
+            fail(e)
             return
         finally:
             if folder is not None:

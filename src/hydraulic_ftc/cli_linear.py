@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.errors import HftcError
 
 
@@ -43,7 +44,6 @@ def register(app: typer.Typer) -> None:
         from hydraulic_ftc.outputs import OutputFolder
 
         console = Console()
-        err = Console(stderr=True)
         folder = None
         try:
             with handle_signals():
@@ -58,11 +58,10 @@ def register(app: typer.Typer) -> None:
                     if folder is not None:
                         folder.release()
         except HftcError as e:
-            err.print(f"[bold red]error:[/] {escape(str(e))}")
-            raise typer.Exit(2) from None
+            fail(e)
         except KeyboardInterrupt as e:
-            err.print("[bold red]error:[/] interrupted; nothing was written")
-            raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
+            fail("interrupted; nothing was written",
+                 e.exit_code if isinstance(e, Interrupted) else 130)
         s = res["summary"]
         nf = s["natural_frequencies"]
         op = s["operating_point"]["test"]

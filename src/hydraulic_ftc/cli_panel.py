@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.errors import HftcError
 
@@ -78,10 +79,7 @@ def serve(
         run_serve(opt, out=lambda s: con.print(s, markup=False, highlight=False,
                                                soft_wrap=True))
     except HftcError as e:
-        from rich.markup import escape
-
-        con.print(f"[bold red]error:[/] {escape(str(e))}")
-        raise typer.Exit(2) from None
+        fail(e)
 
 
 def register(app: typer.Typer) -> None:

@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.config.units import MM
 from hydraulic_ftc.errors import ConfigError, HftcError
@@ -26,13 +27,6 @@ BenchOpt = Annotated[Path | None, typer.Option(help="the controller's bench TOML
 PlantOpt = Annotated[Path | None, typer.Option(
     help="virtual bench: the plant's own bench TOML (default: --bench)")]
 SettingsOpt = Annotated[Path | None, typer.Option(help="runtime settings TOML (limits, timing)")]
-
-
-def _fail(msg: str, code: int = 2):
-    from hydraulic_ftc.cli import err_console
-
-    err_console.print(f"[bold red]error:[/] {msg}")
-    raise typer.Exit(code)
 
 
 def _hostport(s: str, name: str) -> tuple[str, int]:
@@ -283,7 +277,7 @@ def run(
             rt.close()
         _stop_bench(proc, st)
         _clean_failed(record)
-        _fail(str(e))
+        fail(str(e))
         return
     except BaseException:
         _stop_bench(proc, st)
@@ -409,7 +403,7 @@ def serve(
         if rt is not None:
             rt.close()
         _stop_bench(proc, st)
-        _fail(str(e))
+        fail(str(e))
         return
     _stop_bench(proc, st)
     con.print(f"recording in {record}")
@@ -451,7 +445,7 @@ def virtual_bench(
         srv = serve_bench(bench, host, port, peer_hp, seed, noise, x0_mm * MM,
                           watchdog_periods, cpu, fifo_priority, spin_us, ready=ready)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     print(json.dumps({"ticks": srv.plant.ticks, "stalls": srv.stalls,
                       "skipped_periods": srv.skipped, "watchdog_trips": srv.watchdog_trips}),
@@ -491,7 +485,7 @@ def bench_control(
             req["scenario"] = scenario
         rep = control(req, _hostport(address, "address"))
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     print(json.dumps(rep, indent=2))
     if not rep.get("ok"):

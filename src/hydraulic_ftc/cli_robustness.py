@@ -13,12 +13,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.errors import HftcError
-
-
-def _fail(msg: str) -> None:
-    Console(stderr=True).print(f"[bold red]error:[/] {escape(msg)}")
-    raise typer.Exit(2)
 
 
 def register(app: typer.Typer) -> None:
@@ -111,7 +107,7 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
     except HftcError as e:
         if folder is not None:
             folder.release()
-        _fail(str(e))
+        fail(str(e))
         return
     try:
         total = len(rb.tasks(st))
@@ -136,7 +132,7 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
         wall = time.perf_counter() - t0
         files = rb.write_report(st, rows, folder, wall, desc)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     finally:
         folder.release()

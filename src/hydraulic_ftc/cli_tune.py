@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.errors import HftcError
 
 GENERATIONS = typer.Option(help="generations (the initial population counts as 1)")
@@ -35,11 +36,6 @@ OUT_HELP = ("output folder: new, empty or a previous tune result (its checkpoint
 NOISE = typer.Option(help="sensor noise in the tuning runs (ch. 8 tunes without)")
 OVERWRITE = typer.Option(help="start afresh in an --out that holds the checkpoint of an "
                               "earlier run (without --resume of it): it is replaced")
-
-
-def _fail(msg: str) -> None:
-    Console(stderr=True).print(f"[bold red]error:[/] {escape(msg)}")
-    raise typer.Exit(2)
 
 
 def _progress(console: Console, total: int):
@@ -66,8 +62,7 @@ def _run(problem, generations, population, seed, workers, scheduler, out, resume
         msg = (f"interrupted; the worker processes were stopped; {out} holds an incomplete "
                f"result (its checkpoint only); continue with --resume {ck}"
                if ck.exists() else "interrupted; the worker processes were stopped")
-        Console(stderr=True).print(f"[bold red]error:[/] {escape(msg)}")
-        raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
+        fail(msg, e.exit_code if isinstance(e, Interrupted) else 130)
 
 
 def _check_checkpoint(folder, resume, overwrite: bool) -> None:
@@ -134,7 +129,7 @@ def _run_tune(problem, generations, population, seed, workers, scheduler, out, r
     except HftcError as e:
         if folder is not None:
             folder.release()
-        _fail(str(e))
+        fail(str(e))
         return
     try:
         with ev:
@@ -144,7 +139,7 @@ def _run_tune(problem, generations, population, seed, workers, scheduler, out, r
             result, files = tune(problem, opts, ev, out, resume=resume,
                                  progress=_progress(err, generations), folder=folder)
     except HftcError as e:
-        _fail(str(e))
+        fail(str(e))
         return
     finally:
         folder.release()
@@ -243,7 +238,7 @@ def register(app: typer.Typer) -> None:
 
         init = tuple(s.strip() for s in initial.split(",") if s.strip())
         if acceleration_estimate not in ("model", "none"):
-            _fail(f"--acceleration-estimate: {acceleration_estimate!r}; valid: model, none")
+            fail(f"--acceleration-estimate: {acceleration_estimate!r}; valid: model, none")
         problem = RobustGainProblem(ranges=ranges, bounds=bounds, estimator=estimator,
                                     duration=duration, quantile=quantile, initial=init,
                                     acceleration_estimate=acceleration_estimate,
@@ -327,12 +322,11 @@ def register(app: typer.Typer) -> None:
                     if folder is not None:
                         folder.release()
         except HftcError as e:
-            _fail(str(e))
+            fail(str(e))
             return
         except KeyboardInterrupt as e:
-            err.print("[bold red]error:[/] interrupted; the worker processes were stopped, "
-                      "nothing was written")
-            raise typer.Exit(e.exit_code if isinstance(e, Interrupted) else 130) from None
+            fail("interrupted; the worker processes were stopped, nothing was written",
+                 e.exit_code if isinstance(e, Interrupted) else 130)
         t = Table(title=escape(f"cost change [%] (base {doc['base']['cost']:.5g} "
                                f"{doc['cost']['unit']})"))
         t.add_column("parameter")
