@@ -96,7 +96,8 @@ def one_seed(seed: int) -> dict:
         for label, names in FITS.items():
             idn = identify(recs, base, names=names)
             f = idn.fit
-            out[label] = {"parameters": f.table(), "capacitance": f.capacitance,
+            ps = [{k: v for k, v in p.items() if k != "description"} for p in f.table()]
+            out[label] = {"parameters": ps, "capacitance": f.capacitance,
                           "rms": f.rms_scaled_residual, "n_windows": f.n_windows}
         fr = idn.friction
         out["friction"] = {k: {"coulomb_n": getattr(fr, k).coulomb_n,
@@ -189,7 +190,7 @@ def main() -> None:
         old.update({r["seed"]: r for r in raw})
         raw = [old[k] for k in sorted(old)]
         n = len(raw)
-    raw_file.write_text(json.dumps(raw, indent=1) + "\n")
+    raw_file.write_text(json.dumps(raw, separators=(",", ":")) + "\n")
     summary = summarise(raw)
     print_table(summary)
     from bench_simulator import machine, merge_results
