@@ -115,6 +115,31 @@ def test_flow_gains_and_dead_volumes_from_valve_steps(step_recording):
     assert r.cost < 0.1 * r.cost_start
 
 
+def test_dead_volumes_with_beta_held_are_not_written_and_all_reports_agree(step_recording):
+    """Issue 23, V/beta: fitted with beta held, the dead volumes are not written to the
+    bench; the table (.md), the notes, the JSON and the bench file say the same, and the
+    capacitances V0/beta are reported with intervals, conditional on the held beta."""
+    from hydraulic_ftc.identify.workflow import identification_md, identify, written_values
+
+    base = bench_for(BENCH, {"coulomb_friction_n": 260.0, "leak_internal_mm2": 0.3})
+    idn = identify([step_recording], base, names=["flow_gain_test", "flow_gain_load",
+                                                  "dead_volume_test", "dead_volume_load"],
+                   max_nfev=40)
+    w = written_values(idn)
+    assert "test_valve.rated_flow_l_min" in w
+    assert not any("dead_volume" in k for k in w)  # bench file: volumes not written
+    doc = idn.as_dict()
+    ps = {p["name"]: p for p in doc["fit"]["parameters"]}
+    assert not ps["dead_volume_test"]["determined"]
+    assert "bulk_modulus_bar held" in ps["dead_volume_test"]["reason"]
+    assert all(not c["determined"] and c["ci95"] > 0 for c in doc["fit"]["capacitance"])
+    assert any(n.startswith("dead_volume_test: not determined (bulk_modulus_bar held")
+               for n in idn.notes)
+    md = identification_md(idn, ["step"])
+    assert "| dead_volume_test |" in md and "NO: bulk_modulus_bar held at 7000 bar" in md
+    assert "+-0 |" not in md and "+-0 " not in md
+
+
 def test_undeterminable_parameters_are_reported_not_invented(step_recording):
     """Volumes and the bulk modulus enter the pressure build-up as V/beta (5.4)-(5.5):
     with little stroke change the data determine mainly their combination (|rho| > 0.9);
