@@ -18,6 +18,7 @@ from hydraulic_ftc.cli_common import fail
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR
 from hydraulic_ftc.config.units import MM
 from hydraulic_ftc.errors import ConfigError, HftcError
+from hydraulic_ftc.rig.modes import Mode
 from hydraulic_ftc.rig.options import check_number, check_port, check_seed
 
 rig = typer.Typer(no_args_is_help=True, add_completion=False,
@@ -243,11 +244,11 @@ def run(
         def until(loop):
             if not state["started"]:
                 return False
-            if loop.mode == "fault":
+            if loop.mode == Mode.FAULT.label:
                 if state["t_latch"] is None:
                     state["t_latch"] = loop.k
                 return loop.k - state["t_latch"] > after_latch_s / loop.dt
-            return loop.mode == "armed"
+            return loop.mode == Mode.ARMED.label
 
         def operator():  # the headless operator: arm, start, wait
             try:

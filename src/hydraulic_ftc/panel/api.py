@@ -74,6 +74,7 @@ from starlette.middleware.base import BaseHTTPMiddleware
 from hydraulic_ftc.config import fault_catalogue
 from hydraulic_ftc.config.units import PER_BAR, PER_L_MIN
 from hydraulic_ftc.errors import ConfigError, HftcError
+from hydraulic_ftc.rig.modes import Mode
 
 STATIC_DIR = Path(__file__).with_name("static")
 FILES = {"tdms": "recording.tdms", "parquet": "recording.parquet", "events": "events.jsonl",
@@ -482,7 +483,7 @@ def attach(app, ctx: PanelContext):
 
     @panel.post("/api/bench/reset_plant")
     async def reset_plant():
-        if rt.loop.mode != "idle":
+        if rt.loop.mode != Mode.IDLE.label:
             raise HTTPException(409, f"not allowed in mode {rt.loop.mode} (the virtual plant is "
                                      "put back at rest only while the runtime is idle)")
         await asyncio.to_thread(call, ctx.bench_control, {"op": "reset_plant"})
@@ -639,7 +640,7 @@ class MonitorStream:
         for c in MONITOR_COLUMNS:
             out[c] = _col(rows[:, cl.COL[c]])
         mode = rows[:, cl.C_MODE]
-        err = np.where((mode == 2) | (mode == 3), rows[:, cl.COL["x_meas"]]
+        err = np.where((mode == Mode.RUNNING) | (mode == Mode.STOPPING), rows[:, cl.COL["x_meas"]]
                        - rows[:, cl.COL["x_ref"]], np.nan)
         out["error"] = _col(err)
         out["latch"] = self.ctx.rt.loop.reason_text(int(rows[-1, cl.C_LATCH]))
@@ -710,7 +711,7 @@ def write_gains(rt, ctx: PanelContext, values: dict) -> Path:
     from hydraulic_ftc.config.iarc import Gains
     from hydraulic_ftc.config.loader import validate_dict
 
-    if rt.loop.mode not in ("idle", "armed"):
+    if rt.loop.mode not in (Mode.IDLE.label, Mode.ARMED.label):
         raise ConfigError(f"not allowed in mode {rt.loop.mode} (gains are applied only when "
                           "idle or armed)")
     if not isinstance(values, dict):
@@ -818,7 +819,7 @@ def run_figure(d: Path, ctx: PanelContext, max_points: int = 4000) -> str:
                         subplot_titles=("position [mm]", "tracking error [mm]",
                                         "pressures [bar]", "valve commands [V]",
                                         "leakage estimates theta6, theta7 [L/min]"))
-    moving = (data["mode"] == 2) | (data["mode"] == 3)
+    moving = (data["mode"] == Mode.RUNNING) | (data["mode"] == Mode.STOPPING)
     err = np.where(moving, data["x_meas"] - data["x_ref"], np.nan)
     fig.add_scatter(x=t, y=data["x_meas"][s] * 1e3, name="x", row=1, col=1)
     fig.add_scatter(x=t, y=data["x_ref"][s] * 1e3, name="x_ref", row=1, col=1)

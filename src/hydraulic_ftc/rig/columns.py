@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig.controller import DIAG_COLUMNS, state_columns
+from hydraulic_ftc.rig.modes import Mode
 
 _SYSTEM = [
     ("seq", "-", "sample number k of the runtime (0, 1, 2, ... without gaps)"),
@@ -15,7 +16,7 @@ _SYSTEM = [
     ("lateness", "s", "wake-up time - deadline of this sample"),
     ("compute", "s", "wake-up to command sent"),
     ("finished_late", "-", "1: the command left after the next deadline (E.1.2)"),
-    ("mode", "-", "0 idle, 1 armed, 2 running, 3 stopping, 4 fault"),
+    ("mode", "-", ", ".join(f"{int(m)} {m.label}" for m in Mode)),  # 0 idle, 1 armed, ...
     ("latch_reason", "-", "supervisor reason code (control.supervisor.REASON_NAMES; 0: none)"),
     ("health", "-", "bit 0 new measurement, 1 bench watchdog, 2 bench stalled, 3 clipped"),
     ("ref_index", "-", "index into the reference (approach + trajectory)"),

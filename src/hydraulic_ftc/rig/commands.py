@@ -39,6 +39,7 @@ from hydraulic_ftc.physics import indices as ix
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig.controller import ControllerChoice, build
 from hydraulic_ftc.rig.loop import RigLoop, UdpBackend
+from hydraulic_ftc.rig.modes import MODE_NAMES, Mode
 from hydraulic_ftc.rig.recorder import Policy, Recorder
 from hydraulic_ftc.rig.settings import RigSettings
 
@@ -88,7 +89,7 @@ class Runtime:
     def select(self, **changes) -> dict:
         """New presets / trajectory: validated by building the controller (idle / armed)."""
         with self.lock:
-            if self.loop.mode not in ("idle", "armed"):
+            if self.loop.mode not in (Mode.IDLE.label, Mode.ARMED.label):
                 raise ConfigError(f"not allowed in mode {self.loop.mode} (needs idle or armed)")
             unknown = set(changes) - {f.name for f in dataclasses.fields(ControllerChoice)}
             if unknown:
@@ -112,7 +113,7 @@ class Runtime:
             return {}
         row = self.recorder.ring[(h - 1) % self.recorder.ring.shape[0], _MON_IDX]
         out = {c: float(v) for c, v in zip(MONITOR_COLUMNS, row, strict=True)}
-        out["mode_name"] = ("idle", "armed", "running", "stopping", "fault")[int(out["mode"])]
+        out["mode_name"] = MODE_NAMES[int(out["mode"])]
         out["latch"] = self.loop.reason_text(out["latch_reason"])
         return out
 
@@ -141,7 +142,7 @@ class Runtime:
         mode = self.loop.mode
         if sig is not None:
             stop = f"interrupted by {sig} in mode {mode}"
-        elif mode == "fault":
+        elif mode == Mode.FAULT.label:
             stop = "latched: " + "; ".join(x["reason"] for x in self.loop.latches[:1])
         else:
             stop = f"stopped in mode {mode}"
@@ -175,7 +176,7 @@ def undisturbed_mask(d: dict, window_s: float = UNDISTURBED_WINDOW_S,
     for tens of milliseconds; the reference runs on, the valves hold (or the bench watchdog
     closes them) and the error grows with the stall, not with the law. Tracking is reported
     over the whole run and over these samples (``tracking.undisturbed``)."""
-    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
+    m = (d["mode"] == Mode.RUNNING) & (d["traj_t"] >= 0.0)
     h = d["health"].astype(int)
     bad = ((h & 2) > 0) | ((h & 4) > 0) | (d["lateness"] > late_s)
     n = max(int(round(window_s * 1000)), 1)
@@ -188,7 +189,7 @@ def undisturbed_tracking(d: dict, window_s: float = UNDISTURBED_WINDOW_S,
                          late_s: float = UNDISTURBED_LATE_S) -> dict:
     """Position error (true ``x`` where recorded, else measured) over :func:`undisturbed_mask`
     and over the rest of the trajectory."""
-    m = (d["mode"] == 2) & (d["traj_t"] >= 0.0)
+    m = (d["mode"] == Mode.RUNNING) & (d["traj_t"] >= 0.0)
     ok = undisturbed_mask(d, window_s, late_s)
     x = d["x"] if np.all(np.isfinite(d["x"][m])) else d["x_meas"]
     e = (x - d["x_ref"]) * 1e3
@@ -207,7 +208,7 @@ def summary(record: dict, rt: Runtime, run_info: dict) -> dict:
 
     d = record
     traj = d["traj_t"] >= 0.0
-    moving = (d["mode"] == 2) & traj
+    moving = (d["mode"] == Mode.RUNNING) & traj
     out: dict = {"samples_run": int(rt.loop.stats.samples), "samples_recorded": int(len(d["seq"]))}
     seq = d["seq"]
     out["sequence_gaps"] = int(np.count_nonzero(np.diff(seq) != 1.0)) if len(seq) > 1 else 0

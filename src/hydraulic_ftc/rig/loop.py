@@ -47,12 +47,14 @@ from hydraulic_ftc.rig import checks as ck
 from hydraulic_ftc.rig import columns as cl
 from hydraulic_ftc.rig import protocol as pr
 from hydraulic_ftc.rig.controller import RigController, pause_estimation, step, supervise
+from hydraulic_ftc.rig.modes import MODE_NAMES, Mode
 from hydraulic_ftc.rig.recorder import FAULT_TEXT
 from hydraulic_ftc.rig.rt import GcPaused, monotonic_ns, request_realtime, sleep_until
 from hydraulic_ftc.rig.settings import RigSettings
 
-IDLE, ARMED, RUNNING, STOPPING, FAULT = 0, 1, 2, 3, 4
-MODE_NAMES = ("idle", "armed", "running", "stopping", "fault")
+# plain ints for the compiled step (numba freezes them as constants); the numbering is Mode's
+IDLE, ARMED, RUNNING, STOPPING, FAULT = (int(Mode.IDLE), int(Mode.ARMED), int(Mode.RUNNING),
+                                         int(Mode.STOPPING), int(Mode.FAULT))
 
 # ri (int64 runtime state)
 RI_MODE = 0

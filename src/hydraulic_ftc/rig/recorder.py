@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from hydraulic_ftc.rig import columns as cl
+from hydraulic_ftc.rig.modes import Mode
 
 # the int64 counters shared with the writer (after the ring in the shared file)
 K_HEAD = 0  # rows published by the loop
@@ -58,7 +59,7 @@ FAULT_NONE, FAULT_DISK, FAULT_LIMIT, FAULT_ERROR = 0, 1, 2, 3
 # the latch's display text when the writer stops (the supervisor's code 12, "external")
 FAULT_TEXT = {FAULT_DISK: "disk space", FAULT_LIMIT: "recording limit",
               FAULT_ERROR: "recorder error"}
-MODE_IDLE, MODE_FAULT = 0, 4  # rig.loop's mode numbers (the "mode" column)
+MODE_IDLE, MODE_FAULT = int(Mode.IDLE), int(Mode.FAULT)  # the "mode" column's numbers
 
 
 def free_bytes(path: Path) -> int:
