@@ -82,8 +82,10 @@ def write_verification(v: Verification, outdir: str | Path, folder=None) -> dict
         tmp = fo.staging
         _write(tmp / "verify.json", json.dumps(v.metrics, indent=2))
         _write(tmp / "verify.md", _verify_md(v.metrics))
-        plots.verification_figures(v, tmp)
-        return fo.commit()
+        figs = plots.verification_figures(v, tmp)  # {"fig_11_1": path, ...}
+        written = fo.commit()
+        return {"verify.json": written["verify.json"], "verify.md": written["verify.md"],
+                **{k: written[Path(f).name] for k, f in figs.items()}}
     finally:
         if own:
             fo.release()
