@@ -75,3 +75,23 @@ def test_token_required_off_localhost(rt):
     assert c.get("/status", headers={"Authorization": "Bearer s3cret"}).status_code == 200
     with c.websocket_connect("/monitor?token=s3cret") as ws:
         assert "mode_name" in ws.receive_json()
+
+
+def test_both_monitor_streams_carry_one_column_set(rt):
+    """Issue 21, "one monitor-stream definition": the runtime's /monitor frame and the
+    panel's /panel/monitor batch carry the same columns (rig.columns.MONITOR_COLUMNS), a
+    superset of what each sent before (the runtime's lacked theta4..7, x, pt and the
+    emulated load; the panel's lacked v_meas)."""
+    from types import SimpleNamespace
+
+    from hydraulic_ftc.panel.api import MonitorStream
+    from hydraulic_ftc.rig.columns import MONITOR_COLUMNS
+
+    frame = rt.monitor_frame()
+    batch = MonitorStream(SimpleNamespace(rt=rt, truth=None, bench_status={})).next_batch()
+    assert batch["n"] >= 1
+    for keys in (frame, batch):
+        assert set(MONITOR_COLUMNS) <= set(keys)
+        assert {"v_meas", "theta6_hat", "pt_meas", "m_emu", "x"} <= set(keys)
+    assert 0 <= frame["seq"] - batch["seq"][-1] < 10  # the newest (every 10th) sample
+    assert set(frame) - set(MONITOR_COLUMNS) == {"mode_name", "latch"}

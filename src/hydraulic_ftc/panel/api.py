@@ -80,12 +80,6 @@ STATIC_DIR = Path(__file__).with_name("static")
 FILES = {"tdms": "recording.tdms", "parquet": "recording.parquet", "events": "events.jsonl",
          "summary": "summary.json"}
 FAULT_FIELDS = fault_catalogue.BENCH_FIELDS  # the panel's fault table (GET .../faults/catalogue)
-MONITOR_COLUMNS = (
-    "seq", "t", "mode", "latch_reason", "traj_t", "x_meas", "x", "x_ref", "p1_meas", "p2_meas",
-    "p3_meas", "p4_meas", "ps_meas", "pt_meas", "u_t_v", "u_l_v", "u_t", "u_l", "enable",
-    "m_emu", "b_emu", "fc_emu", "theta1_hat", "theta2_hat", "theta3_hat", "theta4_hat",
-    "theta5_hat", "theta6_hat", "theta7_hat", "lateness", "compute", "finished_late", "health",
-)
 _CHANGING = re.compile(r"^/(command/[a-z]+|presets|trajectory|panel/api/(?!lease).*)$")
 
 
@@ -637,7 +631,7 @@ class MonitorStream:
         self.next_k = int(ks[-1]) + d
         rows = rec.ring[ks % cap]
         out: dict = {"n": int(len(ks))}
-        for c in MONITOR_COLUMNS:
+        for c in cl.MONITOR_COLUMNS:  # the runtime's /monitor columns (rig.columns)
             out[c] = _col(rows[:, cl.COL[c]])
         mode = rows[:, cl.C_MODE]
         err = np.where((mode == Mode.RUNNING) | (mode == Mode.STOPPING), rows[:, cl.COL["x_meas"]]

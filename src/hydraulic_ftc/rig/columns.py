@@ -87,3 +87,15 @@ C_DIAG = COL[DIAG_COLUMNS[0][0]]
 C_STATE = C_DIAG + len(DIAG_COLUMNS)
 STATE_INDEX = tuple(i for _, i, _ in state_columns())  # cs offsets, in column order
 N_STATE_COLS = len(STATE_INDEX)
+
+# The monitor streams' columns, one set for both: the runtime's ``WS /monitor`` (the newest
+# sample, + ``mode_name`` and ``latch``) and the panel's ``WS /panel/monitor`` (every 10th
+# sample in batches, + ``error``, ``latch`` and, on the virtual bench, ``theta_true``).
+MONITOR_COLUMNS = (
+    "seq", "t", "mode", "latch_reason", "traj_t", "x_meas", "v_meas", "x", "x_ref", "p1_meas",
+    "p2_meas", "p3_meas", "p4_meas", "ps_meas", "pt_meas", "u_t_v", "u_l_v", "u_t", "u_l",
+    "enable", "m_emu", "b_emu", "fc_emu", "theta1_hat", "theta2_hat", "theta3_hat",
+    "theta4_hat", "theta5_hat", "theta6_hat", "theta7_hat", "lateness", "compute",
+    "finished_late", "health",
+)
+MONITOR_INDEX = tuple(COL[c] for c in MONITOR_COLUMNS)

@@ -43,10 +43,7 @@ from hydraulic_ftc.rig.modes import MODE_NAMES, Mode
 from hydraulic_ftc.rig.recorder import Policy, Recorder
 from hydraulic_ftc.rig.settings import RigSettings
 
-MONITOR_COLUMNS = ("seq", "t", "mode", "latch_reason", "traj_t", "x_meas", "v_meas", "p1_meas",
-                   "p2_meas", "p3_meas", "p4_meas", "ps_meas", "x_ref", "u_t_v", "u_l_v",
-                   "theta1_hat", "theta2_hat", "theta3_hat", "lateness", "compute", "health")
-_MON_IDX = np.array([cl.COL[c] for c in MONITOR_COLUMNS])
+_MON_IDX = np.array(cl.MONITOR_INDEX)
 
 
 class Runtime:
@@ -112,7 +109,7 @@ class Runtime:
         if h == 0:
             return {}
         row = self.recorder.ring[(h - 1) % self.recorder.ring.shape[0], _MON_IDX]
-        out = {c: float(v) for c, v in zip(MONITOR_COLUMNS, row, strict=True)}
+        out = {c: float(v) for c, v in zip(cl.MONITOR_COLUMNS, row, strict=True)}
         out["mode_name"] = MODE_NAMES[int(out["mode"])]
         out["latch"] = self.loop.reason_text(out["latch_reason"])
         return out
