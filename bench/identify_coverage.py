@@ -21,6 +21,8 @@ the fit reports now (fit._sandwich); both from the same fits.
     PYTHONPATH=src python bench/identify_coverage.py [N_SEEDS] [WORKERS] [FIRST_SEED]
 
 FIRST_SEED > 1 adds seeds FIRST_SEED.. to those already in the raw file (same code only).
+``identify_coverage.py closed-loop [N]``: the same count on one closed-loop recording (the
+default controller tracking the sine), under ``identify_coverage_closed_loop``.
 
 Writes ``identify_coverage`` into bench/results.json (raw per-seed values in
 bench/identify_coverage_raw.json). About 35 s of CPU per seed.
@@ -106,6 +108,36 @@ def one_seed(seed: int) -> dict:
     return out
 
 
+def one_seed_closed_loop(seed: int) -> dict:
+    """One closed-loop recording only: the default controller tracking the default sine for
+    CLOSED_LOOP_S, on the perturbed bench with the default friction (a sine has no
+    constant-velocity runs, so friction is held: it must be right for this test of the
+    intervals), identified with the default fit."""
+    import hydraulic_ftc as hf
+    from hydraulic_ftc.config import load_bench
+    from hydraulic_ftc.identify.fit import bench_for
+    from hydraulic_ftc.identify.recording import read_recording
+    from hydraulic_ftc.identify.workflow import identify
+
+    base = load_bench()
+    truth = bench_for(base, {k: v for k, v in TRUTH.items()
+                             if k not in ("flow_gain_test_neg", "coulomb_friction_n")})
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        hf.simulate(truth, trajectory="sine", duration=CLOSED_LOOP_S,
+                    seed=10 * seed + 4).save(d / "sine", plot=False)
+        idn = identify([read_recording(d / "sine" / "timeseries.parquet")], base,
+                       names=FITS["beta_fitted"])
+        f = idn.fit
+        ps = [{k: v for k, v in p.items() if k != "description"} for p in f.table()]
+        return {"seed": seed, "closed_loop": {"parameters": ps, "capacitance": f.capacitance,
+                                              "rms": f.rms_scaled_residual,
+                                              "n_windows": f.n_windows}}
+
+
+CLOSED_LOOP_S = 20.0
+
+
 def _row(est, ci, truth, det=None) -> dict:
     est, ci = np.asarray(est, float), np.asarray(ci, float)
     ok = np.isfinite(ci)
@@ -122,12 +154,13 @@ def _row(est, ci, truth, det=None) -> dict:
     return r
 
 
-def summarise(raw: list[dict]) -> dict:
+def summarise(raw: list[dict], fits: dict | None = None, friction: bool = True) -> dict:
     caps = true_capacitances()
     out = {}
-    for label in FITS:
+    fits = fits or FITS
+    for label in fits:
         rows = {}
-        for name in FITS[label]:
+        for name in fits[label]:
             ps = [next(p for p in s[label]["parameters"] if p["name"] == name) for s in raw]
             est = [p["estimate"] for p in ps]
             det = [p["determined"] for p in ps]
@@ -146,6 +179,8 @@ def summarise(raw: list[dict]) -> dict:
                                  [x["ci95"] if x["ci95"] is not None else np.nan
                                   for x in cs], c, [x["determined"] for x in cs])}
         out[label] = rows
+    if not friction:
+        return out
     fr = {}
     for k in ("positive", "negative"):
         est = [s["friction"][k]["coulomb_n"] for s in raw]
@@ -174,7 +209,27 @@ def print_table(summary: dict) -> None:
                   f"{f(rep['spread_over_sigma'])} |")
 
 
+def main_closed_loop(n: int) -> None:
+    raw = [one_seed_closed_loop(s) for s in range(1, n + 1)]
+    (HERE / "identify_coverage_closed_loop_raw.json").write_text(
+        json.dumps(raw, separators=(",", ":")) + "\n")
+    # the truth of this case has the default friction; the capacitances do not depend on it
+    summary = summarise(raw, {"closed_loop": FITS["beta_fitted"]}, friction=False)
+    print_table(summary)
+    from bench_simulator import machine, merge_results
+
+    merge_results("identify_coverage_closed_loop", {
+        "date": dt.date.today().isoformat(), "machine": machine(),
+        "what": f"as identify_coverage, one closed-loop recording only: the default "
+                f"controller on the default sine, {CLOSED_LOOP_S:g} s, perturbed bench with "
+                "the default friction (held: no constant-velocity runs), default fit",
+        "n_seeds": n, "results": summary})
+
+
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "closed-loop":
+        main_closed_loop(int(sys.argv[2]) if len(sys.argv) > 2 else 20)
+        return
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     workers = int(sys.argv[2]) if len(sys.argv) > 2 else 1
     first = int(sys.argv[3]) if len(sys.argv) > 3 else 1
