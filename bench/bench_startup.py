@@ -43,8 +43,8 @@ def main() -> None:
     a = ap.parse_args()
     hftc = str(BIN / "hftc")
     py = sys.executable
-    probe = ("import sys, hydraulic_ftc.cli; print(','.join(m for m in %r if m in "
-             "sys.modules))" % (HEAVY,))
+    probe = (f"import sys, hydraulic_ftc.cli; print(','.join(m for m in {HEAVY!r} if m in "
+             "sys.modules))")
     heavy = subprocess.run([py, "-c", probe], capture_output=True, text=True,
                            check=True).stdout.strip()
     entry = {
