@@ -12,8 +12,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
 
+from hydraulic_ftc.cli_common import TextTable as _Table
 from hydraulic_ftc.cli_common import err_console, fail
 from hydraulic_ftc.config.defaults import DEFAULT_ESTIMATOR, DEFAULT_GAINS, DEFAULT_RANGES
 from hydraulic_ftc.config.units import BAR
@@ -251,15 +251,6 @@ def _simulate(trajectory, duration, controller, scenario, gains, estimator, rang
     _wrote(p for _, p in sorted(files.items()))
 
 
-class _Table(Table):
-    """A Rich table whose cells and headers are text: "[mm]" is shown, not parsed."""
-
-    def add_column(self, header="", *args, **kw):
-        return super().add_column(escape(header) if isinstance(header, str) else header,
-                                  *args, **kw)
-
-    def add_row(self, *cells, **kw):
-        return super().add_row(*(escape(c) if isinstance(c, str) else c for c in cells), **kw)
 
 
 def _read_supply_csv(path: Path):

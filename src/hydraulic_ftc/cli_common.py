@@ -13,6 +13,7 @@ from typing import NoReturn
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.table import Table
 
 err_console = Console(stderr=True)
 
@@ -21,3 +22,14 @@ def fail(msg: object, code: int = 2) -> NoReturn:
     """Print ``error: msg`` (escaped) on stderr and exit with ``code``."""
     err_console.print(f"[bold red]error:[/] {escape(str(msg))}")
     raise typer.Exit(code)
+
+
+class TextTable(Table):
+    """A Rich table whose cells and headers are text: "[mm]" is shown, not parsed."""
+
+    def add_column(self, header="", *args, **kw):
+        return super().add_column(escape(header) if isinstance(header, str) else header,
+                                  *args, **kw)
+
+    def add_row(self, *cells, **kw):
+        return super().add_row(*(escape(c) if isinstance(c, str) else c for c in cells), **kw)

@@ -137,7 +137,7 @@ def _robustness(study_name, runs, duration, scenarios, seeds, workers, scheduler
     finally:
         folder.release()
     summ = rb.summarise(st, rows)
-    from hydraulic_ftc.cli import _Table
+    from hydraulic_ftc.cli_common import TextTable as _Table
 
     t = _Table(title=escape(f"study {st.name}: {len(rows)} runs, {wall:.0f} s ({desc})"))
     for c in ("scenario", "nominal RMS [mm]", "p95 RMS [mm]", "worst RMS [mm]",

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hydraulic_ftc.config.defaults import TRAJECTORY_NAMES
 from hydraulic_ftc.errors import TrajectoryError
 
 __all__ = [
@@ -49,8 +50,8 @@ __all__ = [
     "validate",
 ]
 
-#: Names accepted by :func:`make`.
-TRAJECTORY_NAMES: tuple[str, ...] = ("optimisation", "pulse", "sine", "mixed", "constant")
+#: Names accepted by :func:`make`: TRAJECTORY_NAMES, defined in config/defaults.py (which
+#: scenarios read too).
 
 #: Default sample period [s] (1 kHz, thesis ch. 11 "sampling frequency (1 kHz)").
 DEFAULT_DT = 1e-3

@@ -12,3 +12,7 @@ DEFAULT_RANGES = "table_9_1"
 # was tuned at 15 Hz: no_mass_emulation pulse 0.655 -> 1.107 mm), so it is not the default
 # yet; docs/tuning.md "Input filter".
 DEFAULT_INPUT_FILTER_HZ = 15.0
+
+#: Names of the built-in reference trajectories (trajectories.make builds them; a scenario
+#: names one). Here, below both, so that config does not import trajectories.
+TRAJECTORY_NAMES: tuple[str, ...] = ("optimisation", "pulse", "sine", "mixed", "constant")

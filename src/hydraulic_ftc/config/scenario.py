@@ -140,7 +140,7 @@ class Scenario(BaseModel):
 
     @model_validator(mode="after")
     def _trajectory_known(self) -> Scenario:
-        from hydraulic_ftc.trajectories import TRAJECTORY_NAMES
+        from hydraulic_ftc.config.defaults import TRAJECTORY_NAMES
 
         if self.trajectory not in TRAJECTORY_NAMES:
             raise ValueError(f"trajectory: {self.trajectory!r} is not one of {TRAJECTORY_NAMES}")
