@@ -221,7 +221,7 @@ def load_plants(
     States kept: pressures, velocity, load spool; the position (a pure integrator, zero
     column at a steady state) and the test spool (not driven by u_l) are dropped exactly.
     """
-    from hydraulic_ftc.analysis import linear as lin  # design for app. B needs the Jacobian
+    from hydraulic_ftc.design import linear as lin  # design for app. B needs the Jacobian
 
     if n_points < 1:
         raise ConfigError("n_points must be >= 1")
