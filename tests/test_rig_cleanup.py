@@ -154,7 +154,8 @@ def test_ring_has_no_name_in_dev_shm(tmp_path):
     assert _rings() - before == set()
 
 
-@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="needs /dev/shm")
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="rings are made in /dev/shm only "
+                    "where it exists (Linux); elsewhere there is nothing to sweep")
 def test_stale_rings_of_dead_runs_are_swept():
     """Issue 20: rings left in /dev/shm by killed or failed runs (of versions that named
     them until the writer started) are removed by the next recorder; one in use stays."""

@@ -6,7 +6,6 @@ module is its name for the analysis side and re-exports every name of it.
 
 from hydraulic_ftc.design import linear as _impl
 from hydraulic_ftc.design.linear import *  # noqa: F403
-from hydraulic_ftc.design.linear import __doc__ as _doc  # noqa: F401
 
 
 def __getattr__(name: str):  # private helpers too (tests, linear_report)

@@ -512,6 +512,8 @@ def attach(app, ctx: PanelContext):
                                      "the TDMS file, which is readable while it is written")
         # the files of the running session grow while they are sent: send a snapshot of a
         # fixed length (TDMS: up to the last complete segment, so it reads back cleanly)
+        from hydraulic_ftc.identify.recording import tdms_complete_size
+
         size = tdms_complete_size(p) if what == "tdms" else p.stat().st_size
         return StreamingResponse(
             _read_upto(p, size), media_type="application/octet-stream",
@@ -719,13 +721,6 @@ def write_gains(rt, ctx: PanelContext, values: dict) -> Path:
     path = folder / f"gains_edit_{len(list(folder.glob('*.toml'))):03d}.toml"
     path.write_text(tomli_w.dumps(g.model_dump(exclude_none=True)), encoding="utf-8")
     return path
-
-
-def tdms_complete_size(path: Path) -> int:
-    """Bytes up to the last complete TDMS segment (the readers' own function)."""
-    from hydraulic_ftc.identify.recording import tdms_complete_size as size
-
-    return size(path)
 
 
 def _read_upto(path: Path, size: int, chunk: int = 1 << 20):
